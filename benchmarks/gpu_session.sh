@@ -13,17 +13,19 @@ export PYTHONUNBUFFERED=1
 if [ -f .gpu/warp-clang.so.xz ] && [ ! -f /tmp/site/warp/bin/warp-clang.so ]; then
   xz -dc .gpu/warp-clang.so.xz > /tmp/site/warp/bin/warp-clang.so
 fi
+# each stage under its own time limit (seconds, 2nd argument), so the copy to $OUT still runs
+LIMIT=${2:-540}
 case "${1:-}" in
   tests)
     nvidia-smi --query-gpu=name,memory.total,driver_version,clocks.sm --format=csv | tee "$OUT/gpu.txt"
-    python -m pytest -q -p no:cacheprovider tests -k "cuda" -x 2>&1 | tee "$OUT/pytest_cuda.log" | tail -15
+    timeout "$LIMIT" python -m pytest -q -p no:cacheprovider tests -k "cuda" 2>&1 | tee "$OUT/pytest_cuda.log" | tail -15
     ;;
   kernels)
-    python benchmarks/transfer.py --sizes 128 256 --out "$OUT" 2>&1 | tee "$OUT/transfer.log" | grep -v "^Warp\|^   "
-    python benchmarks/model_stages.py --device cuda --steps 3 --out "$OUT" 2>&1 | tee "$OUT/model_stages.log" | tail -14
+    timeout $((LIMIT / 3)) python benchmarks/transfer.py --sizes 128 256 --out "$OUT" 2>&1 | tee "$OUT/transfer.log" | grep -v "^Warp\|^   "
+    timeout $((2 * LIMIT / 3)) python benchmarks/model_stages.py --device cuda --steps 3 --out "$OUT" 2>&1 | tee "$OUT/model_stages.log" | tail -14
     ;;
   stokes)
-    python benchmarks/stokes.py --gpu 2>&1 | tee "$OUT/stokes_gpu.log" | tail -40
+    timeout "$LIMIT" python benchmarks/stokes.py --gpu 2>&1 | tee "$OUT/stokes_gpu.log" | tail -40
     cp benchmarks/results/stokes_gpu_* "$OUT/" 2>/dev/null
     ;;
   *)

@@ -79,6 +79,8 @@ def main() -> None:
     device = str(wm.resolve_device(args.device))
     meta = metadata(device)
     rows = []
+    tag = f"model_stages_{device_tag(meta)}_{meta['date'][:10]}"
+    model = None
     configs = [(2, n, 4) for n in args.sizes2d] + [(3, n, 2) for n in args.sizes3d]
     for dim, n, per in configs:
         for name in args.dtypes:
@@ -96,10 +98,10 @@ def main() -> None:
                     rows.append(row)
                     stages = ", ".join(f"{k[6:]} {v * 1e3:.1f}" for k, v in row.items() if k.startswith("stage_"))
                     print(f"{label:40s} {row.get('seconds_per_step', float('nan')) * 1e3:9.1f} ms/step  [{stages}] ms {row.get('error', '')}", flush=True)
-                    del model
-    tag = f"model_stages_{device_tag(meta)}_{meta['date'][:10]}"
-    keys = sorted({k for r in rows for k in r}, key=lambda k: (k.startswith("stage_"), k))
-    write_table(os.path.join(args.out, tag), rows, meta, keys)
+                    model = None
+                    # written after every row, so a run stopped at a time limit keeps what it measured
+                    keys = sorted({k for r in rows for k in r}, key=lambda k: (k.startswith("stage_"), k))
+                    write_table(os.path.join(args.out, tag), rows, meta, keys)
 
 
 if __name__ == "__main__":

@@ -225,6 +225,8 @@ def gpu_figures(device, dtype, sizes: list[int], pt_seconds: float) -> dict:
     out["copy_bandwidth_GBs"] = copy_bandwidth(device) / 1e9
     print(f"copy bandwidth: {out['copy_bandwidth_GBs']:.0f} GB/s", flush=True)
     out["kernels"], out["sphere"] = [], []
+    RESULTS.mkdir(parents=True, exist_ok=True)
+    path = RESULTS / f"stokes_gpu_{str(device).replace(':', '')}_{datetime.date.today().isoformat()}.json"
     for n in sizes:
         grid, spec, expected = _sphere(n, device, dtype)
         try:  # per-iteration throughput
@@ -280,9 +282,7 @@ def gpu_figures(device, dtype, sizes: list[int], pt_seconds: float) -> dict:
                 row.update(converged=False, message=repr(error))
             out["sphere"].append(row)
             print(f"{n}^3 sphere 1e6 {method} {row['options']}: {row}", flush=True)
-    RESULTS.mkdir(parents=True, exist_ok=True)
-    path = RESULTS / f"stokes_gpu_{str(device).replace(':', '')}_{datetime.date.today().isoformat()}.json"
-    write_json(str(path), out)
+            write_json(str(path), out)  # after every row: a run stopped at a time limit keeps what it measured
     print(f"wrote {path}")
     return out
 
