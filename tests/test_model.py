@@ -248,3 +248,31 @@ def test_unconverged_stokes_names_the_step(device):
     model = block_scene(device, cells=8, stokes={"method": "pseudo_transient", "max_iterations": 1})
     with pytest.raises(wm.StokesError, match="^step 1: "):
         model.step()
+
+
+@pytest.mark.skipif(not wp.is_cuda_available(), reason="needs a CUDA device")
+@pytest.mark.parametrize("method", ["multigrid", "pseudo_transient"])
+def test_model_cpu_and_cuda_agree_to_solver_tolerance(method):
+    """The same dynamic scene (falling block, 16², 1e2 contrast, F tracked) on both devices, 5 steps.
+
+    The solves stop at rtol 1e-10 in different floating-point orders (atomics, reductions), so the
+    velocities agree to about that tolerance, not to the bit; the marker paths integrate those
+    velocities over 5 steps of dt ≈ 0.5 dx / v_max, so they agree to ~rtol · 5 · 0.5 dx."""
+    stokes = {"method": method, "rtol": 1.0e-10}
+    if method == "pseudo_transient":
+        stokes["max_iterations"] = 200_000
+    results = {}
+    for device in ("cpu", "cuda:0"):
+        model = block_scene(device, strain=True, stokes=stokes)
+        for _ in range(5):
+            model.step()
+        results[device] = dict(
+            vx=model.velocity.fields[0].numpy(), vy=model.velocity.fields[1].numpy(),
+            x=model.markers.positions.numpy(), F=model.markers.deformation_gradient.numpy(), time=model.time)
+    cpu, gpu = results["cpu"], results["cuda:0"]
+    scale = max(np.abs(cpu["vx"]).max(), np.abs(cpu["vy"]).max())
+    for key in ("vx", "vy"):
+        np.testing.assert_allclose(gpu[key], cpu[key], rtol=0, atol=1e-7 * scale)
+    assert gpu["time"] == pytest.approx(cpu["time"], rel=1e-7)
+    np.testing.assert_allclose(gpu["x"], cpu["x"], rtol=0, atol=1e-8)
+    np.testing.assert_allclose(gpu["F"], cpu["F"], rtol=0, atol=1e-7)
