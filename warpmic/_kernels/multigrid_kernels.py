@@ -266,10 +266,89 @@ def transfer_kernels(dim: int, scalar: type):
     return prolong3, restrict3
 
 
+@functools.cache
+def coarsen_kernel(dim: int, scalar: type):
+    """Coarse viscosity at one location: the tent-weighted mean of the fine values
+    (:func:`warpmic.stokes.multigrid.coarsen_viscosity`, on the device).
+
+    Along each axis the weight of fine node i at coarse node c is max(0, 1 − |x_i − x_c| / H)
+    (H the coarse spacing); the weights multiply across axes and the mean divides by their sum.
+    Both grids' node coordinates along axis a are ``x0[a] + i h[a]`` (fine) and ``X0[a] + c H[a]``
+    (coarse), which covers every staggered location. ``geometric`` = 1 averages log η.
+    """
+    vec, veci, _, _, _ = types(dim, scalar)
+    array = wp.array(dtype=scalar, ndim=dim)
+    zero, one = scalar(0.0), scalar(1.0)
+
+    @wp.func
+    def axis_range(c: int, a: int, x0: vec, h: vec, n_f: veci, X0: vec, H: vec):
+        xc = X0[a] + scalar(c) * H[a]
+        lo = wp.max(int(wp.floor((xc - H[a] - x0[a]) / h[a])), 0)
+        hi = wp.min(int(wp.ceil((xc + H[a] - x0[a]) / h[a])), n_f[a] - 1)
+        return xc, lo, hi
+
+    @wp.func
+    def tent(i: int, a: int, xc: scalar, x0: vec, h: vec, H: vec) -> scalar:
+        return wp.max(zero, one - wp.abs(x0[a] + scalar(i) * h[a] - xc) / H[a])
+
+    @wp.func
+    def value(v: scalar, geometric: int) -> scalar:
+        if geometric != 0:
+            return wp.log(v)
+        return v
+
+    @wp.func
+    def finish(total: scalar, weight: scalar, geometric: int) -> scalar:
+        if geometric != 0:
+            return wp.exp(total / weight)
+        return total / weight
+
+    if dim == 2:
+        @wp.kernel(module="unique")
+        def coarsen2(fine: array, x0: vec, h: vec, n_f: veci, X0: vec, H: vec, geometric: int, coarse: array):
+            ci, cj = wp.tid()
+            xi, ilo, ihi = axis_range(ci, 0, x0, h, n_f, X0, H)
+            xj, jlo, jhi = axis_range(cj, 1, x0, h, n_f, X0, H)
+            total = zero
+            weight = zero
+            for i in range(ilo, ihi + 1):
+                wi = tent(i, 0, xi, x0, h, H)
+                for j in range(jlo, jhi + 1):
+                    w = wi * tent(j, 1, xj, x0, h, H)
+                    if w > zero:
+                        total += w * value(fine[i, j], geometric)
+                        weight += w
+            coarse[ci, cj] = finish(total, weight, geometric)
+
+        return coarsen2
+
+    @wp.kernel(module="unique")
+    def coarsen3(fine: array, x0: vec, h: vec, n_f: veci, X0: vec, H: vec, geometric: int, coarse: array):
+        ci, cj, ck = wp.tid()
+        xi, ilo, ihi = axis_range(ci, 0, x0, h, n_f, X0, H)
+        xj, jlo, jhi = axis_range(cj, 1, x0, h, n_f, X0, H)
+        xk, klo, khi = axis_range(ck, 2, x0, h, n_f, X0, H)
+        total = zero
+        weight = zero
+        for i in range(ilo, ihi + 1):
+            wi = tent(i, 0, xi, x0, h, H)
+            for j in range(jlo, jhi + 1):
+                wij = wi * tent(j, 1, xj, x0, h, H)
+                for k in range(klo, khi + 1):
+                    w = wij * tent(k, 2, xk, x0, h, H)
+                    if w > zero:
+                        total += w * value(fine[i, j, k], geometric)
+                        weight += w
+        coarse[ci, cj, ck] = finish(total, weight, geometric)
+
+    return coarsen3
+
+
 for _dim in DIMS:
     for _scalar in SCALARS:
         transfer_kernels(_dim, _scalar)
         schur_kernel(_dim, _scalar)
+        coarsen_kernel(_dim, _scalar)
         for _d in range(_dim):
             diagonal_kernel(_dim, _scalar, _d)
 for _scalar in SCALARS:

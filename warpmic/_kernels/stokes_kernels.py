@@ -286,7 +286,13 @@ def vector_kernels(scalar: type):
         if not wp.isfinite(x[i]):
             wp.atomic_add(count, 0, 1)
 
-    return square, axpby, scaled_update, scale_into, count_nonfinite, divide_into
+    @wp.kernel(module="unique")
+    def count_nonpositive(x: array, count: wp.array(dtype=wp.int32)):
+        i = wp.tid()
+        if not (wp.isfinite(x[i]) and x[i] > scalar(0.0)):
+            wp.atomic_add(count, 0, 1)
+
+    return square, axpby, scaled_update, scale_into, count_nonfinite, divide_into, count_nonpositive
 
 
 for _dim in DIMS:

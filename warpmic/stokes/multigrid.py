@@ -74,6 +74,22 @@ def coarsen_viscosity(fine: Grid, coarse: Grid, eta: dict[str, np.ndarray], *, m
     return out
 
 
+def coarsen_viscosity_device(fine: StokesSystem, coarse: StokesSystem, *, mean: str = "arithmetic") -> None:
+    """:func:`coarsen_viscosity` on the device: writes ``coarse.eta`` in place from ``fine.eta``."""
+    if mean not in ("arithmetic", "geometric"):
+        raise ValueError(f"viscosity mean must be 'arithmetic' or 'geometric', got {mean!r}")
+    fg, cg = fine.grid, coarse.grid
+    veci = wp.types.vector(fg.dim, wp.int32)
+    kernel = MK.coarsen_kernel(fg.dim, fg.scalar)
+    for at, values in fine.eta.items():
+        x0 = fg.vec(*(float(c[0]) for c in fg.coordinates(at)))
+        X0 = cg.vec(*(float(c[0]) for c in cg.coordinates(at)))
+        wp.launch(kernel, dim=cg.shape(at), device=fg.device,
+                  inputs=[values, x0, fg.vec(*fg.spacing), veci(*fg.shape(at)), X0, cg.vec(*cg.spacing),
+                          1 if mean == "geometric" else 0, coarse.eta[at]])
+    coarse._eta_host = None
+
+
 def homogeneous_bc(system: StokesSystem) -> dict[str, str]:
     """The same ghost signs with zero boundary values (coarse levels carry corrections only)."""
     from ..velocity import SIDES
@@ -197,6 +213,12 @@ class MultigridPreconditioner:
         self.cycle_index = 1 if cycle == "V" else 2
         self.chebyshev_interval = tuple(float(c) for c in chebyshev_interval)
         self.smoothing_steps = int(smoothing_steps)
+        self.viscosity_mean = viscosity_mean
+        self.eigen_iterations = int(eigen_iterations)
+        self.coarsest_size = int(coarsest_size)
+        self.deflate = bool(deflate)
+        if viscosity_mean not in ("arithmetic", "geometric"):
+            raise ValueError(f"viscosity mean must be 'arithmetic' or 'geometric', got {viscosity_mean!r}")
         grid = system.grid
         self.levels = [_Level(system)]
         bc = homogeneous_bc(system)
@@ -206,30 +228,49 @@ class MultigridPreconditioner:
             if cells == fine.cells:
                 break
             coarse = Grid(cells, fine.extent, fine.origin, device=grid.device, dtype=grid.dtype)
-            eta = coarsen_viscosity(fine, coarse, self.levels[-1].system.eta_np, mean=viscosity_mean)
             forces = [np.zeros(coarse.shape(at)) for at in _COMPONENTS[: grid.dim]]
-            self.levels.append(_Level(StokesSystem(coarse, eta, bc=bc, forces=forces)))
-        coarsest = self.levels[-1]
-        if coarsest.system.velocity_size <= 4 * coarsest_size:
-            A = velocity_block(coarsest.system).toarray()
-            coarsest.dense = wp.array(np.linalg.inv(A).astype(grid.dtype), dtype=grid.scalar, device=grid.device)
-        self._chebyshev_bounds(eigen_iterations)
-        dim = grid.dim
+            # viscosity placeholder: refresh() coarsens the fine values on the device
+            self.levels.append(_Level(StokesSystem(coarse, 1.0, bc=bc, forces=forces)))
         self.schur_inv = grid.zeros("centers")  # Ŝ⁻¹ at the cells (scaled continuity rows)
-        dv = system._velocity_views(system.velocity_diagonal_inverse())
-        wp.launch(MK.schur_kernel(dim, grid.scalar), dim=system.shapes[dim], device=grid.device,
-                  inputs=[dv[0], dv[1], dv[2] if dim == 3 else system.dummy, system.eta["centers"], system.cells_v,
-                          system.inv_h_v, system.inv_hmin, self.schur_inv])
-        self._deflation = None
-        if deflate:
-            modes = rigid_body_modes(system)
-            if modes is not None:
-                self._setup_deflation(modes)
         self.input = system.zeros()
         self.output = system.zeros()
         self._graph = None
         # the inner CG reads dot products on the host, so only the plain cycle is captured
         self._use_graph = use_cuda_graph and grid.device.is_cuda and self.inner_iterations <= 1
+        self.refresh()
+
+    def refresh(self) -> None:
+        """Recompute every level's coefficients from the finest system's viscosity, in place.
+
+        Call after :meth:`StokesSystem.update`: the coarse viscosities (tent-weighted means, on
+        the device), the diagonals, the coarsest level's dense inverse (small: assembled on the
+        host), the Chebyshev bounds (power iterations), the Schur scaling and, with
+        ``deflate``, the rigid-body modes. The V-cycle's arrays keep their addresses; the CUDA
+        graph is captured again on the next application (the Chebyshev bounds are launch scalars).
+        """
+        system, grid = self.system, self.system.grid
+        for fine, coarse in zip(self.levels[:-1], self.levels[1:]):
+            coarsen_viscosity_device(fine.system, coarse.system, mean=self.viscosity_mean)
+            coarse.system._fill_inv_diag(coarse.inv_diag)
+        coarsest = self.levels[-1]
+        if coarsest.system.velocity_size <= 4 * self.coarsest_size:
+            A_inv = np.linalg.inv(velocity_block(coarsest.system).toarray()).astype(grid.dtype)
+            if coarsest.dense is None:
+                coarsest.dense = wp.array(A_inv, dtype=grid.scalar, device=grid.device)
+            else:
+                coarsest.dense.assign(A_inv)
+        self._chebyshev_bounds(self.eigen_iterations)
+        dim = grid.dim
+        dv = system._velocity_views(system.velocity_diagonal_inverse())
+        wp.launch(MK.schur_kernel(dim, grid.scalar), dim=system.shapes[dim], device=grid.device,
+                  inputs=[dv[0], dv[1], dv[2] if dim == 3 else system.dummy, system.eta["centers"], system.cells_v,
+                          system.inv_h_v, system.inv_hmin, self.schur_inv])
+        self._deflation = None
+        if self.deflate:
+            modes = rigid_body_modes(system)
+            if modes is not None:
+                self._setup_deflation(modes)
+        self._graph = None
 
     # ------------------------------------------------------------------ setup
     def _chebyshev_bounds(self, iterations: int) -> None:

@@ -149,6 +149,36 @@ def _field_at(grid: Grid, value, at: str, what: str) -> np.ndarray:
     return out.copy()
 
 
+def _default_gravity(dim: int, gravity):
+    if gravity is not None:
+        return gravity
+    return (0.0, -1.0) if dim == 2 else (0.0, 0.0, -1.0)
+
+
+def _on_device(grid: Grid, value, locations, *, floats_any: bool = False) -> bool:
+    """Whether ``value`` is a mapping over ``locations`` of GridFields of ``grid`` (same device,
+    dtype and location) or plain floats: the form :meth:`StokesSystem.update` copies on the device."""
+    if not isinstance(value, Mapping) or any(at not in value for at in locations):
+        return False
+    fields = 0
+    for at in locations:
+        v = value[at]
+        if isinstance(v, GridField):
+            if v.at != at or v.grid.device != grid.device or v.data.dtype != grid.scalar or v.data.shape != grid.shape(at):
+                return False
+            fields += 1
+        elif not isinstance(v, (int, float, np.floating, np.integer)):
+            return False
+    return fields > 0 or floats_any
+
+
+def _positive_float(value, what: str) -> float:
+    v = float(value)
+    if not (np.isfinite(v) and v > 0.0):
+        raise ValueError(f"{what} must be positive and finite, got {value!r}")
+    return v
+
+
 def viscosity_locations(dim: int) -> tuple[str, ...]:
     """Where the discretisation needs viscosity: centres (η_n) and the shear locations (η_s)."""
     return ("centers", "nodes") if dim == 2 else ("centers", "xy", "xz", "yz")
@@ -232,11 +262,11 @@ class StokesSystem:
         dim = grid.dim
         self.dim = dim
         self.sides = parse_bc(dim, bc)
-        self.eta_np = evaluate_viscosity(grid, viscosity)
+        self._eta_host = evaluate_viscosity(grid, viscosity)
         if forces is None:
-            gravity = (0.0, -1.0) if (gravity is None and dim == 2) else ((0.0, 0.0, -1.0) if gravity is None else gravity)
-            forces = evaluate_force(grid, density, gravity, body_force)
-        self.force_np = forces
+            forces = evaluate_force(grid, density, _default_gravity(dim, gravity), body_force)
+        self._force_host = forces
+        self._views: dict[tuple[int, bool], tuple[wp.array, list[wp.array]]] = {}
         self.shapes = [grid.shape(at) for at in _COMPONENTS[:dim]] + [grid.shape("centers")]
         self.sizes = [int(np.prod(s)) for s in self.shapes]
         self.offsets = np.concatenate([[0], np.cumsum(self.sizes)]).astype(int)
@@ -245,10 +275,101 @@ class StokesSystem:
         self._build_boundary()
         self._upload()
 
+    # ------------------------------------------------------------------ coefficients
+    @property
+    def eta_np(self) -> dict[str, np.ndarray]:
+        """Viscosity [Pa s] at each location as float64 numpy (copied from the device after :meth:`update`)."""
+        if self._eta_host is None:
+            self._eta_host = {at: a.numpy().astype(np.float64) for at, a in self.eta.items()}
+        return self._eta_host
+
+    @property
+    def force_np(self) -> list[np.ndarray]:
+        """Body force [N/m³] at each velocity location as float64 numpy (copied from the device after :meth:`update`)."""
+        if self._force_host is None:
+            self._force_host = [f.numpy().astype(np.float64) for f in self.force]
+        return self._force_host
+
+    def update(self, viscosity, *, density=None, gravity=None, body_force=None) -> None:
+        """New viscosity and forcing on the same grid and boundary conditions, written in place.
+
+        Takes what the constructor takes. A mapping of GridFields on this grid (what the model's
+        marker scatter produces; floats allowed for uniform locations) is copied and checked on
+        the device, with one integer read for the check; other forms are evaluated on the host as
+        in the constructor. The device arrays keep their addresses, so the operator, the
+        multigrid hierarchy built on this system (after its ``refresh()``) and any captured graph
+        that reads them stay valid.
+        """
+        grid, dim = self.grid, self.dim
+        locs = viscosity_locations(dim)
+        if _on_device(grid, viscosity, locs):
+            count = wp.zeros(1, dtype=wp.int32, device=grid.device)
+            nonpositive = K.vector_kernels(grid.scalar)[6]
+            for at in locs:
+                value = viscosity[at]
+                if isinstance(value, GridField):
+                    wp.copy(self.eta[at], value.data)
+                else:
+                    self.eta[at].fill_(_positive_float(value, f"viscosity at {at!r}"))
+                wp.launch(nonpositive, dim=self.eta[at].size, inputs=[self.eta[at].flatten(), count], device=grid.device)
+            bad = int(count.numpy()[0])
+            if bad:
+                host = {at: self.eta[at].numpy() for at in locs}
+                for at, v in host.items():
+                    _check_positive(v, f"viscosity at {at!r}")
+            self._eta_host = None
+        else:
+            eta = evaluate_viscosity(grid, viscosity)
+            for at, v in eta.items():
+                self.eta[at].assign(np.ascontiguousarray(v, dtype=grid.dtype))
+            self._eta_host = eta
+        g = _default_gravity(dim, gravity)
+        if body_force is None and _on_device(grid, density, _COMPONENTS[:dim], floats_any=True):
+            g = np.asarray(g, dtype=np.float64)
+            if g.shape != (dim,) or not np.all(np.isfinite(g)):
+                raise ValueError(f"gravity must be {dim} finite numbers, got {gravity!r}")
+            count = wp.zeros(1, dtype=wp.int32, device=grid.device)
+            sc = grid.scalar
+            axpby, _, _, _, nonfinite = K.vector_kernels(sc)[1:6]
+            for d, at in enumerate(_COMPONENTS[:dim]):
+                value = density[at]
+                if isinstance(value, GridField):
+                    rho = value.data.flatten()
+                    wp.launch(nonfinite, dim=rho.size, inputs=[rho, count], device=grid.device)
+                    out = self.force[d].flatten()
+                    wp.launch(axpby, dim=rho.size, inputs=[sc(g[d]), rho, sc(0.0), rho, out], device=grid.device)
+                else:
+                    rho = float(value)
+                    if not np.isfinite(rho):
+                        raise ValueError(f"density at {at!r} contains NaN or infinite values")
+                    self.force[d].fill_(rho * float(g[d]))
+            if int(count.numpy()[0]):
+                raise ValueError(f"density contains NaN or infinite values ({int(count.numpy()[0])} entries)")
+            self._force_host = None
+        else:
+            forces = evaluate_force(grid, density, g, body_force)
+            for f, v in zip(self.force, forces):
+                f.assign(np.ascontiguousarray(v, dtype=grid.dtype))
+            self._force_host = forces
+        if hasattr(self, "_inv_diag"):
+            self._fill_inv_diag(self._inv_diag)
+
     # ------------------------------------------------------------------ layout
     def views(self, x: wp.array) -> list[wp.array]:
-        """The blocks of a flat vector as grid-shaped arrays (views, no copy)."""
-        return [x[int(self.offsets[b]):int(self.offsets[b + 1])].reshape(self.shapes[b]) for b in range(self.dim + 1)]
+        """The blocks of a flat vector as grid-shaped arrays (views, no copy; cached per array)."""
+        return self._cached_views(x, False)
+
+    def _cached_views(self, x: wp.array, velocity_only: bool) -> list[wp.array]:
+        key = (x.ptr, velocity_only)
+        hit = self._views.get(key)
+        if hit is not None and hit[0] is x:
+            return hit[1]
+        blocks = self.dim if velocity_only else self.dim + 1
+        views = [x[int(self.offsets[b]):int(self.offsets[b + 1])].reshape(self.shapes[b]) for b in range(blocks)]
+        if len(self._views) > 512:  # temporaries come and go: keep the cache bounded
+            self._views.clear()
+        self._views[key] = (x, views)
+        return views
 
     def zeros(self) -> wp.array:
         return wp.zeros(self.size, dtype=self.grid.scalar, device=self.grid.device)
@@ -357,7 +478,7 @@ class StokesSystem:
         )
 
     def _velocity_views(self, x: wp.array) -> list[wp.array]:
-        return [x[int(self.offsets[b]):int(self.offsets[b + 1])].reshape(self.shapes[b]) for b in range(self.dim)]
+        return self._cached_views(x, True)
 
     def _zero_p(self) -> wp.array:
         if not hasattr(self, "_p0"):
@@ -409,17 +530,20 @@ class StokesSystem:
     def velocity_diagonal_inverse(self) -> wp.array:
         """1 / diagonal of the velocity block, flat over the velocity rows (cached)."""
         if not hasattr(self, "_inv_diag"):
-            from .._kernels import multigrid_kernels as MK
-
             self._inv_diag = wp.zeros(self.velocity_size, dtype=self.grid.scalar, device=self.grid.device)
-            views = self._velocity_views(self._inv_diag)
-            for d in range(self.dim):
-                a, b = K.tangential_axes(self.dim, d)
-                wp.launch(MK.diagonal_kernel(self.dim, self.grid.scalar, d), dim=self.shapes[d], device=self.grid.device,
-                          inputs=[self.eta["centers"], self.eta[shear_location(self.dim, d, a)],
-                                  self.eta[shear_location(self.dim, d, b)] if b >= 0 else self.dummy,
-                                  self.bc[d], self.cells_v, self.inv_h_v, views[d]])
+            self._fill_inv_diag(self._inv_diag)
         return self._inv_diag
+
+    def _fill_inv_diag(self, out: wp.array) -> None:
+        from .._kernels import multigrid_kernels as MK
+
+        views = self._velocity_views(out)
+        for d in range(self.dim):
+            a, b = K.tangential_axes(self.dim, d)
+            wp.launch(MK.diagonal_kernel(self.dim, self.grid.scalar, d), dim=self.shapes[d], device=self.grid.device,
+                      inputs=[self.eta["centers"], self.eta[shear_location(self.dim, d, a)],
+                              self.eta[shear_location(self.dim, d, b)] if b >= 0 else self.dummy,
+                              self.bc[d], self.cells_v, self.inv_h_v, views[d]])
 
     def rounding_floor(self, x: wp.array) -> float:
         """The smallest residual norm floating point can be expected to reach near x:
