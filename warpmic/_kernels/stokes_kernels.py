@@ -295,10 +295,35 @@ def vector_kernels(scalar: type):
     return square, axpby, scaled_update, scale_into, count_nonfinite, divide_into, count_nonpositive
 
 
+@functools.cache
+def copy_wall_kernel(dim: int, scalar: type):
+    """dst[n] = src[n] on the slab n[d] = i (launched over the slab's shape, 1 along d)."""
+    array = wp.array(dtype=scalar, ndim=dim)
+    if dim == 2:
+        @wp.kernel(module="unique")
+        def copy_wall2(src: array, dst: array, d: int, i: int):
+            a, b = wp.tid()
+            n = wp.vec2i(a, b)
+            n[d] = i
+            dst[n[0], n[1]] = src[n[0], n[1]]
+
+        return copy_wall2
+
+    @wp.kernel(module="unique")
+    def copy_wall3(src: array, dst: array, d: int, i: int):
+        a, b, c = wp.tid()
+        n = wp.vec3i(a, b, c)
+        n[d] = i
+        dst[n[0], n[1], n[2]] = src[n[0], n[1], n[2]]
+
+    return copy_wall3
+
+
 for _dim in DIMS:
     for _scalar in SCALARS:
         for _d in range(_dim):
             momentum_kernel(_dim, _scalar, _d)
         continuity_kernel(_dim, _scalar)
+        copy_wall_kernel(_dim, _scalar)
 for _scalar in SCALARS:
     vector_kernels(_scalar)

@@ -588,18 +588,28 @@ def default_restart(size: int, itemsize: int, *, flexible: bool = False, budget_
     return int(min(100, max(20, budget_bytes // per_iteration)))
 
 
+_PRECONDITIONER_OPTIONS = ("smoothing_steps", "coarsest_size", "viscosity_mean", "cycle", "chebyshev_interval",
+                           "eigen_iterations", "inner_iterations", "smoothing_growth", "deflate", "use_cuda_graph")
+
+
+def preconditioner_options(options: dict) -> dict:
+    """The entries of ``options`` (solve_stokes' keyword options) that configure the V-cycle."""
+    return {k: options[k] for k in _PRECONDITIONER_OPTIONS if k in options}
+
+
 def solve_multigrid(system: StokesSystem, x: wp.array, *, r0: float, rtol: float, max_iterations: int | None = None,
-                    restart: int | None = None, smoothing_steps: int = 4, coarsest_size: int = 1500,
-                    viscosity_mean: str = "arithmetic", cycle: str = "V", chebyshev_interval=(0.2, 1.15),
-                    eigen_iterations: int = 20, inner_iterations: int = 1, smoothing_growth: int = 1,
-                    deflate: bool = False, use_cuda_graph: bool = True) -> tuple[int, list[float], str | None]:
-    """FGMRES + V-cycle (module doc) from x (boundary values): x ← x + δ, K δ = F(x)."""
+                    restart: int | None = None, preconditioner: MultigridPreconditioner | None = None,
+                    **options) -> tuple[int, list[float], str | None]:
+    """FGMRES + V-cycle (module doc) from x: x ← x + δ, K δ = F(x). ``options``: those of
+    :class:`MultigridPreconditioner` (ignored when a built ``preconditioner`` is passed)."""
+    unknown = set(options) - set(_PRECONDITIONER_OPTIONS)
+    if unknown:
+        raise TypeError(f"unknown multigrid option(s) {sorted(unknown)}; expected {_PRECONDITIONER_OPTIONS + ('restart',)}")
     # stiff 3D inclusions take a few hundred (32³, 1e6 block: 292), smooth problems 10-40
     max_iterations = 500 if max_iterations is None else int(max_iterations)
-    preconditioner = MultigridPreconditioner(system, smoothing_steps=smoothing_steps, coarsest_size=coarsest_size,
-                                             viscosity_mean=viscosity_mean, cycle=cycle, chebyshev_interval=chebyshev_interval,
-                                             eigen_iterations=eigen_iterations, inner_iterations=inner_iterations,
-                                             smoothing_growth=smoothing_growth, deflate=deflate, use_cuda_graph=use_cuda_graph)
+    if preconditioner is None:
+        preconditioner = MultigridPreconditioner(system, **options)
+    inner_iterations = preconditioner.inner_iterations
     b = system.zeros()
     system.residual(x, b)
     delta = system.zeros()

@@ -21,7 +21,7 @@ from ..grid import Grid, GridField
 from ..velocity import SIDES, Velocity
 from .system import StokesSystem
 
-__all__ = ["solve_stokes", "StokesSolution", "StokesError"]
+__all__ = ["solve_stokes", "StokesSolver", "StokesSolution", "StokesError"]
 
 METHODS = ("multigrid", "pseudo_transient", "direct")
 
@@ -96,61 +96,150 @@ def solve_stokes(
     ``method``: ``"multigrid"`` (FGMRES preconditioned by a geometric V-cycle, :mod:`.multigrid`),
     ``"pseudo_transient"`` (accelerated PT, :mod:`.pseudo_transient`) or ``"direct"`` (scipy).
     ``options`` go to the method (e.g. ``check_every`` for PT, ``smoothing_steps`` for multigrid).
+
+    One call builds everything and frees it; a time loop that solves again each step keeps a
+    :class:`StokesSolver` instead (what :class:`~warpmic.Model` does).
     """
-    if method not in METHODS:
-        raise ValueError(f"unknown method {method!r}: expected one of {METHODS}")
-    rtol = float(rtol)
-    if not (0.0 < rtol < 1.0):
-        raise ValueError(f"rtol must be in (0, 1), got {rtol!r}")
-    if max_iterations is not None and int(max_iterations) < 1:
-        raise ValueError(f"max_iterations must be positive, got {max_iterations!r}")
-    start = time.perf_counter()
-    system = StokesSystem(grid, viscosity, density=density, gravity=gravity, bc=bc, body_force=body_force)
-    x = system.initial_guess()
-    r = system.zeros()
-    system.residual(x, r)
-    r0 = system.norm(r)
-    residuals = [1.0]
-    iterations = 0
-    reason = None
-    if r0 == 0.0:
-        pass  # the boundary values already solve the problem (e.g. no forcing, closed walls)
-    elif method == "direct":
-        from .direct import solve_direct
+    solver = StokesSolver(grid, gravity=gravity, bc=bc, method=method, rtol=rtol, max_iterations=max_iterations, **options)
+    return solver.solve(viscosity, density=density, body_force=body_force)
 
-        solve_direct(system, x)
-        iterations = 1
-    elif method == "pseudo_transient":
-        from .pseudo_transient import solve_pseudo_transient
 
-        iterations, residuals, reason = solve_pseudo_transient(system, x, r0=r0, rtol=rtol, max_iterations=max_iterations, **options)
-    else:
-        from .multigrid import solve_multigrid
+class StokesSolver:
+    """One Stokes problem on a fixed grid, boundary conditions and method, solved again and again
+    as its viscosity and density change: the solve of a time loop.
 
-        iterations, residuals, reason = solve_multigrid(system, x, r0=r0, rtol=rtol, max_iterations=max_iterations, **options)
+    The first :meth:`solve` builds the discrete system (and, for ``"multigrid"``, the level
+    hierarchy); later ones write the new coefficients into the same device arrays
+    (:meth:`StokesSystem.update`: GridFields are copied on the device, no host round trip) and
+    refresh the hierarchy (:meth:`MultigridPreconditioner.refresh`: coarse viscosities on the
+    device). ``guess=`` starts the iteration from a previous solution (a warm start: the flow of
+    the last step is close to this one's); the stopping test is the same as from zero,
+    ‖F(x)‖ ≤ rtol ‖F(x₀)‖ with x₀ the boundary values, so a warm start changes the iteration count,
+    not the accuracy. Arguments as :func:`solve_stokes`.
+    """
 
-    bad = system.count_nonfinite(x)
-    if bad:
-        raise StokesError(f"{method}: the solution has {bad} NaN/infinite entries", residuals, iterations)
-    system.residual(x, r)
-    final = system.norm(r) / r0 if r0 > 0.0 else 0.0
-    # rtol below the rounding floor of the discrete problem (1e6 contrasts reach it near 1e-8 in
-    # float64) is met as closely as floating point allows, by every method alike
-    floor = system.rounding_floor(x) / r0 if r0 > 0.0 else 0.0
-    limit = max(rtol * 1.01, floor)
-    if not np.isfinite(final) or final > limit:
-        why = f" ({reason})" if reason else ""
-        raise StokesError(
-            f"{method}: relative residual {final:.3e} after {iterations} iterations does not meet rtol {rtol:.1e}{why}",
-            residuals + [final], iterations,
-        )
-    system.remove_mean_pressure(x)
-    views = system.views(x)
-    components = [GridField(grid, at, wp.clone(v)) for at, v in zip(("vx", "vy", "vz"), views[: grid.dim])]
-    velocity = Velocity(grid, components, walls=_walls(system))
-    pressure = GridField(grid, "centers", wp.clone(views[grid.dim]))
-    wp.synchronize_device(grid.device)
-    solution = StokesSolution(velocity, pressure, iterations=iterations, residuals=residuals, residual=final,
-                              seconds=time.perf_counter() - start, method=method, system=system)
-    solution.floor_limited = final > rtol
-    return solution
+    def __init__(self, grid: Grid, *, gravity: tuple[float, ...] | None = None, bc: str | Mapping = "free_slip",
+                 method: str = "multigrid", rtol: float = 1.0e-8, max_iterations: int | None = None, **options) -> None:
+        if method not in METHODS:
+            raise ValueError(f"unknown method {method!r}: expected one of {METHODS}")
+        rtol = float(rtol)
+        if not (0.0 < rtol < 1.0):
+            raise ValueError(f"rtol must be in (0, 1), got {rtol!r}")
+        if max_iterations is not None and int(max_iterations) < 1:
+            raise ValueError(f"max_iterations must be positive, got {max_iterations!r}")
+        self.grid = grid
+        self.gravity = gravity
+        self.bc = bc
+        self.method = method
+        self.rtol = rtol
+        self.max_iterations = max_iterations
+        self.options = dict(options)
+        self.system: StokesSystem | None = None
+        self.preconditioner = None
+        self.solves = 0
+
+    def _prepare(self, viscosity, density, body_force) -> None:
+        if self.system is None:
+            self.system = StokesSystem(self.grid, viscosity, density=density, gravity=self.gravity, bc=self.bc,
+                                       body_force=body_force)
+            self._x0 = self.system.initial_guess()
+            self._x = self.system.zeros()
+            self._r = self.system.zeros()
+            return
+        self.system.update(viscosity, density=density, gravity=self.gravity, body_force=body_force)
+        if self.preconditioner is not None:
+            self.preconditioner.refresh()
+
+    def _set_guess(self, guess) -> None:
+        system, x = self.system, self._x
+        wp.copy(x, self._x0)
+        if guess is None:
+            return
+        velocity, pressure = guess
+        views = system.views(x)
+        components = velocity.fields if isinstance(velocity, Velocity) else velocity
+        for d in range(system.dim):
+            data = components[d].data if isinstance(components[d], GridField) else components[d]
+            if tuple(data.shape) != tuple(system.shapes[d]):
+                raise ValueError(f"guess: velocity component {d} has shape {tuple(data.shape)}, expected {system.shapes[d]}")
+            wp.copy(views[d], data)
+        if pressure is not None:
+            data = pressure.data if isinstance(pressure, GridField) else pressure
+            if tuple(data.shape) != tuple(system.shapes[system.dim]):
+                raise ValueError(f"guess: pressure has shape {tuple(data.shape)}, expected {system.shapes[system.dim]}")
+            wp.copy(views[system.dim], data)
+        # the boundary rows hold the prescribed values whatever the guess says
+        for d in range(system.dim):
+            _copy_boundary(system, d, views[d], system.views(self._x0)[d])
+
+    def solve(self, viscosity, *, density=None, body_force=None, guess=None) -> StokesSolution:
+        """Solve with these coefficients; ``guess``: ``(velocity, pressure)`` to start from (a
+        :class:`~warpmic.Velocity` or per-component GridFields, and a centres GridField or None)."""
+        start = time.perf_counter()
+        self._prepare(viscosity, density, body_force)
+        system, method, rtol, options = self.system, self.method, self.rtol, dict(self.options)
+        max_iterations = self.max_iterations
+        r = self._r
+        system.residual(self._x0, r)
+        r0 = system.norm(r)
+        self._set_guess(guess)
+        x = self._x
+        residuals = [1.0]
+        iterations = 0
+        reason = None
+        if r0 == 0.0:
+            wp.copy(x, self._x0)  # the boundary values already solve the problem (e.g. no forcing, closed walls)
+        elif method == "direct":
+            from .direct import solve_direct
+
+            solve_direct(system, x)
+            iterations = 1
+        elif method == "pseudo_transient":
+            from .pseudo_transient import solve_pseudo_transient
+
+            iterations, residuals, reason = solve_pseudo_transient(system, x, r0=r0, rtol=rtol, max_iterations=max_iterations, **options)
+        else:
+            from .multigrid import MultigridPreconditioner, preconditioner_options, solve_multigrid
+
+            if self.preconditioner is None:
+                self.preconditioner = MultigridPreconditioner(system, **preconditioner_options(options))
+            iterations, residuals, reason = solve_multigrid(system, x, r0=r0, rtol=rtol, max_iterations=max_iterations,
+                                                            preconditioner=self.preconditioner, **options)
+        self.solves += 1
+
+        bad = system.count_nonfinite(x)
+        if bad:
+            raise StokesError(f"{method}: the solution has {bad} NaN/infinite entries", residuals, iterations)
+        system.residual(x, r)
+        final = system.norm(r) / r0 if r0 > 0.0 else 0.0
+        # rtol below the rounding floor of the discrete problem (1e6 contrasts reach it near 1e-8 in
+        # float64) is met as closely as floating point allows, by every method alike
+        floor = system.rounding_floor(x) / r0 if r0 > 0.0 else 0.0
+        limit = max(rtol * 1.01, floor)
+        if not np.isfinite(final) or final > limit:
+            why = f" ({reason})" if reason else ""
+            raise StokesError(
+                f"{method}: relative residual {final:.3e} after {iterations} iterations does not meet rtol {rtol:.1e}{why}",
+                residuals + [final], iterations,
+            )
+        system.remove_mean_pressure(x)
+        grid = self.grid
+        views = system.views(x)
+        components = [GridField(grid, at, wp.clone(v)) for at, v in zip(("vx", "vy", "vz"), views[: grid.dim])]
+        velocity = Velocity(grid, components, walls=_walls(system))
+        pressure = GridField(grid, "centers", wp.clone(views[grid.dim]))
+        wp.synchronize_device(grid.device)
+        solution = StokesSolution(velocity, pressure, iterations=iterations, residuals=residuals, residual=final,
+                                  seconds=time.perf_counter() - start, method=method, system=system)
+        solution.floor_limited = final > rtol
+        return solution
+
+
+def _copy_boundary(system: StokesSystem, d: int, dst: wp.array, src: wp.array) -> None:
+    """dst ← src on the two walls normal to axis d of a v_d array (its Dirichlet rows)."""
+    from .._kernels import stokes_kernels as K
+
+    shape = tuple(1 if k == d else n for k, n in enumerate(system.shapes[d]))
+    for i in (0, system.shapes[d][d] - 1):
+        wp.launch(K.copy_wall_kernel(system.dim, system.grid.scalar), dim=shape, inputs=[src, dst, d, i],
+                  device=system.grid.device)
