@@ -116,13 +116,13 @@ def test_uniform_viscosity_skips_its_scatter(device, monkeypatch):
     model = block_scene(device, cells=8, materials=same)
     assert "scatter_viscosity" not in model.pipeline and "scatter_density" in model.pipeline
     calls = []
-    real = warpmic.stokes.solve_stokes
+    real = warpmic.stokes.StokesSolver.solve
 
-    def spy(grid, **kwargs):
-        calls.append(kwargs["viscosity"])
-        return real(grid, **kwargs)
+    def spy(self, viscosity, **kwargs):
+        calls.append(viscosity)
+        return real(self, viscosity, **kwargs)
 
-    monkeypatch.setattr(warpmic.stokes, "solve_stokes", spy)
+    monkeypatch.setattr(warpmic.stokes.StokesSolver, "solve", spy)
     model.step()
     assert calls == [3.0]  # the solver got the number, no field was scattered
     assert model.stage_calls["scatter_viscosity"] == 0
@@ -148,6 +148,7 @@ def test_kinematic_scene_never_solves(device, monkeypatch):
         raise AssertionError("a kinematic scene must not solve Stokes")
 
     monkeypatch.setattr(warpmic.stokes, "solve_stokes", fail)
+    monkeypatch.setattr(warpmic.stokes.StokesSolver, "solve", fail)
     model = block_scene(device, cells=8, velocity=lambda x, y: (0.1 + 0.0 * x, 0.05 + 0.0 * y), courant=0.5)
     assert model.pipeline == ("courant_dt", "advect")
     start = model.markers.positions.numpy().copy()  # on the CPU, numpy() is a view

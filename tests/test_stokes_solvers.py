@@ -139,3 +139,88 @@ def test_pure_and_simple_shear_exact(device, method):
     np.testing.assert_allclose(sol.velocity.fields[0].numpy(), grid.mesh("vx")[1], atol=1e-8)
     np.testing.assert_allclose(sol.velocity.fields[1].numpy(), 0.0, atol=1e-8)
     assert sol.velocity.walls[1] == ("no_slip", "linear")
+
+
+# ------------------------------------------------------------------ a solver kept across solves
+def _fields(grid, viscosity, density):
+    """Viscosity at its locations and density at the velocity nodes as GridFields (what a scatter gives)."""
+    from warpmic.stokes.system import viscosity_locations
+
+    eta = {at: wm.GridField.from_function(grid, viscosity, at=at) for at in viscosity_locations(grid.dim)}
+    rho = {at: wm.GridField.from_function(grid, density, at=at) for at in ("vx", "vy", "vz")[: grid.dim]}
+    return eta, rho
+
+
+@pytest.mark.parametrize("dim", [2, 3])
+@pytest.mark.parametrize("mean", ["arithmetic", "geometric"])
+def test_device_coarsening_equals_host_coarsening(dim, mean):
+    from warpmic.stokes.multigrid import coarsen_viscosity, coarsen_viscosity_device
+    from warpmic.stokes.system import StokesSystem
+
+    cells = (13, 10, 7)[:dim]  # odd and even counts: the coarse spacing is not exactly twice the fine
+    fine = wm.Grid(cells=cells, extent=(1.3, 1.0, 0.7)[:dim], origin=(0.2, -0.1, 0.0)[:dim], device="cpu")
+    coarse = wm.Grid(cells=tuple((n + 1) // 2 for n in cells), extent=fine.extent, origin=fine.origin, device="cpu")
+    rng = np.random.default_rng(dim)
+    from warpmic.stokes.system import viscosity_locations
+
+    eta = {at: np.exp(3.0 * rng.standard_normal(fine.shape(at))) for at in viscosity_locations(dim)}
+    fs, cs = StokesSystem(fine, eta), StokesSystem(coarse, 1.0)
+    coarsen_viscosity_device(fs, cs, mean=mean)
+    expected = coarsen_viscosity(fine, coarse, eta, mean=mean)
+    for at in eta:
+        np.testing.assert_allclose(cs.eta[at].numpy(), expected[at], rtol=1e-12)
+
+
+@pytest.mark.parametrize("method", ["multigrid", "pseudo_transient", "direct"])
+def test_solver_update_equals_a_fresh_solve(device, method):
+    """Solving A, then B with the same StokesSolver (coefficients updated in place, the multigrid
+    hierarchy refreshed) gives exactly what a fresh solve of B gives."""
+    grid = wm.Grid(cells=(20, 18), extent=(1.0, 1.0), device=device)
+    visc_a, rho_a = _sinking_block(2, 10.0)  # mild contrasts: the PT iteration's range
+    visc_b = lambda x, y: np.where((x - 0.4) ** 2 + (y - 0.6) ** 2 < 0.04, 5.0, 1.0)  # noqa: E731
+    rho_b = lambda x, y: 1.0 + 0.01 * ((x - 0.4) ** 2 + (y - 0.6) ** 2 < 0.04)  # noqa: E731
+    options = dict(method=method, rtol=1e-9, bc={"top": "no_slip"}, gravity=(0.0, -1.0))
+    solver = wm.StokesSolver(grid, **options)
+    first = solver.solve(*[_fields(grid, visc_a, rho_a)[0]], density=_fields(grid, visc_a, rho_a)[1])
+    eta_b, rho_b_fields = _fields(grid, visc_b, rho_b)
+    second = solver.solve(eta_b, density=rho_b_fields)
+    fresh = wm.solve_stokes(grid, viscosity=eta_b, density=rho_b_fields, **options)
+    assert solver.solves == 2 and second.iterations == fresh.iterations
+    for a, b in zip([*second.velocity.fields, second.pressure], [*fresh.velocity.fields, fresh.pressure]):
+        np.testing.assert_array_equal(a.numpy(), b.numpy())
+    assert np.abs(first.velocity.fields[1].numpy() - second.velocity.fields[1].numpy()).max() > 1e-3 * np.abs(first.velocity.fields[1].numpy()).max()
+
+
+def test_solver_warm_start_saves_iterations(device):
+    """A guess from the previous step (coefficients changed a little) converges in fewer iterations
+    to the same solution, within the tolerance."""
+    grid = wm.Grid(cells=(32, 32), extent=(1.0, 1.0), device=device)
+    solver = wm.StokesSolver(grid, method="multigrid", rtol=1e-8)
+    block = lambda shift: (lambda *x: np.where((np.abs(x[0] - 0.5) < 0.2) & (np.abs(x[1] - 0.5 - shift) < 0.2), 1e4, 1.0))  # noqa: E731
+    dense = lambda shift: (lambda *x: 1.0 + 0.01 * ((np.abs(x[0] - 0.5) < 0.2) & (np.abs(x[1] - 0.5 - shift) < 0.2)))  # noqa: E731
+    eta0, rho0 = _fields(grid, block(0.0), dense(0.0))
+    previous = solver.solve(eta0, density=rho0)
+    eta1, rho1 = _fields(grid, block(-0.01), dense(-0.01))
+    cold = wm.solve_stokes(grid, viscosity=eta1, density=rho1, method="multigrid", rtol=1e-8)
+    warm = solver.solve(eta1, density=rho1, guess=(previous.velocity, previous.pressure))
+    assert warm.residual <= 1.01e-8
+    assert warm.iterations < cold.iterations, (warm.iterations, cold.iterations)
+    _close(warm, cold, 1e-5)
+    again = solver.solve(eta1, density=rho1, guess=(warm.velocity, warm.pressure))  # already converged
+    assert again.iterations <= 1
+
+
+def test_solver_update_rejects_bad_viscosity(device):
+    grid = wm.Grid(cells=(8, 8), extent=(1.0, 1.0), device=device)
+    solver = wm.StokesSolver(grid, method="multigrid")
+    eta, rho = _fields(grid, lambda x, y: 1.0 + x, lambda x, y: 1.0 + 0.01 * y)
+    solver.solve(eta, density=rho)
+    values = eta["centers"].numpy().copy()
+    values[3, 4] = -1.0
+    eta["centers"] = wm.GridField.from_numpy(grid, values, at="centers")
+    with pytest.raises(ValueError, match="viscosity at 'centers'.*positive"):
+        solver.solve(eta, density=rho)
+    rho["vy"].data.assign(np.full(grid.shape("vy"), np.nan))  # as a diverged scatter would leave it
+    eta["centers"] = wm.GridField.from_numpy(grid, np.abs(values), at="centers")
+    with pytest.raises(ValueError, match="density.*NaN"):
+        solver.solve(eta, density=rho)

@@ -22,7 +22,7 @@ from .materials import Material, MaterialError, Materials  # noqa: E402
 from .model import Model  # noqa: E402
 from .output import write_vtk  # noqa: E402
 from .simulation import Simulation, SimulationError  # noqa: E402
-from .stokes import StokesError, StokesSolution, solve_stokes  # noqa: E402
+from .stokes import StokesError, StokesSolution, StokesSolver, solve_stokes  # noqa: E402
 from .velocity import Velocity  # noqa: E402
 
 __version__ = "0.1.0"
@@ -53,6 +53,7 @@ __all__ = [
     "resolve_device",
     "scatter",
     "solve_stokes",
+    "StokesSolver",
     "strain",
     "write_vtk",
 ]

@@ -53,7 +53,10 @@ class Model:
 
     ``gravity`` [m/s²]: default (0, −9.81) in 2D, (0, 0, −9.81) in 3D. ``bc``: the Stokes boundary
     conditions (``"free_slip"``, ``"no_slip"`` or per side, see :mod:`warpmic.stokes.system`).
-    ``stokes``: options for :func:`~warpmic.solve_stokes` (``method``, ``rtol``, ...).
+    ``stokes``: options for :func:`~warpmic.solve_stokes` (``method``, ``rtol``, ...), and
+    ``warm_start`` (default True): start each step's solve from the last step's velocity and
+    pressure. One :class:`~warpmic.StokesSolver` serves every step: the coefficients are updated on
+    the device and the multigrid hierarchy is refreshed, not rebuilt.
     ``advection``: ``"rk4"``, ``"rk2"`` or ``"euler"``; ``courant``: C of the time step; ``max_dt``
     [s] caps it (needed when the flow can be at rest). ``boundary``: what happens to a marker that
     leaves the box (see :func:`~warpmic.advect`).
@@ -104,6 +107,7 @@ class Model:
         self.gravity = gravity
         self.bc = bc
         self.stokes_options = dict(stokes or {})
+        self._stokes_solver = None
         self.advection = advection
         if not courant > 0.0:
             raise ValueError(f"courant must be positive, got {courant!r}")
@@ -255,9 +259,14 @@ class Model:
     def _solve_stokes(self) -> None:
         viscosity = self.materials[0].viscosity if self.uniform_viscosity else self._viscosity_fields
         density = self.materials[0].density if self.uniform_density else self._density_fields
+        options = dict(self.stokes_options)
+        warm_start = bool(options.pop("warm_start", True))
+        if self._stokes_solver is None:
+            self._stokes_solver = _stokes.StokesSolver(self.grid, gravity=self.gravity, bc=self.bc, **options)
+        # warm start from the last step's flow (also after a restart: velocity and pressure are checkpointed)
+        guess = (self.velocity, self.pressure) if warm_start and self.pressure is not None else None
         try:
-            solution = _stokes.solve_stokes(self.grid, viscosity=viscosity, density=density, gravity=self.gravity,
-                                            bc=self.bc, **self.stokes_options)
+            solution = self._stokes_solver.solve(viscosity, density=density, guess=guess)
         except _stokes.StokesError as error:
             raise _stokes.StokesError(f"step {self.iteration + 1}: {error}", error.residuals, error.iterations) from error
         self.stokes_solution = solution

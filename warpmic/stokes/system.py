@@ -330,7 +330,7 @@ class StokesSystem:
                 raise ValueError(f"gravity must be {dim} finite numbers, got {gravity!r}")
             count = wp.zeros(1, dtype=wp.int32, device=grid.device)
             sc = grid.scalar
-            axpby, _, _, _, nonfinite = K.vector_kernels(sc)[1:6]
+            axpby, _, _, nonfinite = K.vector_kernels(sc)[1:5]
             for d, at in enumerate(_COMPONENTS[:dim]):
                 value = density[at]
                 if isinstance(value, GridField):
