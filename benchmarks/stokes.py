@@ -283,8 +283,47 @@ def gpu_figures(device, dtype, sizes: list[int], pt_seconds: float) -> dict:
             out["sphere"].append(row)
             print(f"{n}^3 sphere 1e6 {method} {row['options']}: {row}", flush=True)
             write_json(str(path), out)  # after every row: a run stopped at a time limit keeps what it measured
+        out.setdefault("time_loop", []).append(_time_loop_row(n, device, dtype))
+        print(f"{n}^3 sphere 1e6 time loop: {out['time_loop'][-1]}", flush=True)
+        write_json(str(path), out)
     print(f"wrote {path}")
     return out
+
+
+def _time_loop_row(n: int, device, dtype) -> dict:
+    """The solve as a model's step sees it: one StokesSolver, the first solve (setup included),
+    then the sphere moved by a quarter cell with fields given as GridFields (what the marker
+    scatter hands over: updated on the device, hierarchy refreshed) and a warm start from the
+    last flow. Both to rtol 1e-8."""
+    from warpmic.stokes.system import viscosity_locations
+
+    grid, spec, _ = _sphere(n, device, dtype)
+    row = dict(n=n, method="multigrid", contrast=1e6)
+    try:
+        solver = wm.StokesSolver(grid, method="multigrid", rtol=1e-8, gravity=spec["gravity"], max_iterations=500)
+        wp.synchronize_device(device)
+        t0 = time.perf_counter()
+        first = solver.solve(spec["viscosity"], density=spec["density"])
+        wp.synchronize_device(device)
+        row.update(first_seconds=time.perf_counter() - t0, first_iterations=first.iterations)
+        R, shift = 0.123456789, 0.25 / n
+        inside = lambda x, y, z: (x - 0.5) ** 2 + (y - 0.5) ** 2 + (z - 0.5 - shift) ** 2 < R**2  # noqa: E731
+        eta = {at: wm.GridField.from_function(grid, lambda *x: np.where(inside(*x), 1e6, 1.0), at=at)
+               for at in viscosity_locations(3)}
+        rho = {at: wm.GridField.from_function(grid, lambda *x: np.where(inside(*x), 0.01, 0.0), at=at) for at in ("vx", "vy", "vz")}
+        wp.synchronize_device(device)
+        t0 = time.perf_counter()  # (the update kernels compile or load here, the first time)
+        cold = solver.solve(eta, density=rho)
+        wp.synchronize_device(device)
+        row.update(step_cold_seconds=time.perf_counter() - t0, step_cold_iterations=cold.iterations)
+        t0 = time.perf_counter()
+        step = solver.solve(eta, density=rho, guess=(first.velocity, first.pressure))
+        wp.synchronize_device(device)
+        row.update(step_seconds=time.perf_counter() - t0, step_iterations=step.iterations, step_residual=step.residual)
+    except Exception as error:
+        traceback.print_exc()
+        row.update(message=repr(error)[:300])
+    return row
 
 
 def _block(dim: int, contrast: float):
