@@ -292,7 +292,12 @@ def vector_kernels(scalar: type):
         if not (wp.isfinite(x[i]) and x[i] > scalar(0.0)):
             wp.atomic_add(count, 0, 1)
 
-    return square, axpby, scaled_update, scale_into, count_nonfinite, divide_into, count_nonpositive
+    @wp.kernel(module="unique")
+    def subtract_mean(x: array, total: array, count: int):
+        i = wp.tid()
+        x[i] = x[i] - total[0] / scalar(count)
+
+    return square, axpby, scaled_update, scale_into, count_nonfinite, divide_into, count_nonpositive, subtract_mean
 
 
 @functools.cache

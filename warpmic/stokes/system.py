@@ -521,11 +521,8 @@ class StokesSystem:
     def remove_mean_pressure(self, x: wp.array) -> None:
         """Shift P to zero mean over the cells (the null space of a closed box, see module doc)."""
         p = x[int(self.offsets[self.dim]):]
-        mean = float(np.mean(p.numpy()))
-        shift = wp.full(p.shape[0], -mean, dtype=self.grid.scalar, device=self.grid.device)
-        axpby = K.vector_kernels(self.grid.scalar)[1]
-        one = self.grid.scalar(1.0)
-        wp.launch(axpby, dim=p.shape[0], inputs=[one, shift, one, p, p], device=self.grid.device)
+        total = wp.utils.array_sum(p, out=wp.empty(1, dtype=self.grid.scalar, device=self.grid.device))
+        wp.launch(K.vector_kernels(self.grid.scalar)[7], dim=p.shape[0], inputs=[p, total, p.shape[0]], device=self.grid.device)
 
     def velocity_diagonal_inverse(self) -> wp.array:
         """1 / diagonal of the velocity block, flat over the velocity rows (cached)."""
