@@ -344,6 +344,40 @@ def coarsen_kernel(dim: int, scalar: type):
     return coarsen3
 
 
+GS_TILE = 256  # entries of a vector per block in the Gram-Schmidt dot products (= block_dim)
+
+
+@functools.cache
+def gram_schmidt_kernels(scalar: type):
+    """Classical Gram-Schmidt in two passes over memory (the FGMRES basis as rows of a 2D array).
+
+    ``dots``: out[i] += Σ_t V[i, t] w[t] for i < count, and out[count] += Σ_t w[t]²; launched
+    tiled, one block per ``GS_TILE`` entries, w read once per block and each V row once (the
+    modified Gram-Schmidt loop reads w and writes it once per row). ``subtract``:
+    w[t] −= Σ_{i<count} h[i] V[i, t], h read on the device.
+    """
+    array = wp.array(dtype=scalar)
+
+    @wp.kernel(module="unique")
+    def dots(V: wp.array2d(dtype=scalar), w: array, count: int, out: array):
+        b = wp.tid()
+        wt = wp.tile_load(w, shape=GS_TILE, offset=b * GS_TILE)
+        for i in range(count):
+            vt = wp.tile_load(V[i], shape=GS_TILE, offset=b * GS_TILE)
+            wp.tile_atomic_add(out, wp.tile_sum(wp.tile_map(wp.mul, vt, wt)), offset=i)
+        wp.tile_atomic_add(out, wp.tile_sum(wp.tile_map(wp.mul, wt, wt)), offset=count)
+
+    @wp.kernel(module="unique")
+    def subtract(V: wp.array2d(dtype=scalar), h: array, count: int, w: array):
+        t = wp.tid()
+        s = w[t]
+        for i in range(count):
+            s -= h[i] * V[i, t]
+        w[t] = s
+
+    return dots, subtract
+
+
 for _dim in DIMS:
     for _scalar in SCALARS:
         transfer_kernels(_dim, _scalar)
@@ -353,3 +387,4 @@ for _dim in DIMS:
             diagonal_kernel(_dim, _scalar, _d)
 for _scalar in SCALARS:
     chebyshev_kernels(_scalar)
+    gram_schmidt_kernels(_scalar)

@@ -509,10 +509,38 @@ def fgmres(apply_K, apply_M, b: wp.array, x: wp.array, *, atol: float, restart: 
     sc = b.dtype
     dev = b.device
     axpby = K.vector_kernels(sc)[1]
+    dots, subtract = MK.gram_schmidt_kernels(sc)
     n = b.shape[0]
-    V = [wp.zeros(n, dtype=sc, device=dev) for _ in range(restart + 1)]
-    Z = [wp.zeros(n, dtype=sc, device=dev) for _ in range(restart)] if flexible else [wp.zeros(n, dtype=sc, device=dev)]
+    blocks = (n + MK.GS_TILE - 1) // MK.GS_TILE
+    V = wp.zeros((restart + 1, n), dtype=sc, device=dev)  # the basis, one row per vector
+    Z = wp.zeros((restart if flexible else 1, n), dtype=sc, device=dev)
     w = wp.zeros(n, dtype=sc, device=dev)
+    coeffs = wp.zeros(restart + 3, dtype=sc, device=dev)  # h, ‖w‖² before, ‖w‖² after
+    again = wp.zeros(restart + 3, dtype=sc, device=dev)
+
+    def orthogonalise(count: int) -> tuple[np.ndarray, float]:
+        """w ⟂ V[:count] by classical Gram-Schmidt (one read of V and w for all dot products,
+        one for the update), repeated once when w lost more than 1 − 1/√2 of its norm
+        (Daniel et al. 1976: the second pass restores orthogonality to rounding). Returns the
+        coefficients and ‖w‖ after; one host read per pass."""
+        h = np.zeros(count)
+        for buffer in (coeffs, again):
+            buffer.zero_()
+            wp.launch_tiled(dots, dim=[blocks], inputs=[V, w, count, buffer], block_dim=MK.GS_TILE, device=dev)
+            wp.launch(subtract, dim=n, inputs=[V, buffer, count, w], device=dev)
+            wp.utils.array_inner(w, w, out=buffer[count + 1: count + 2])
+            values = buffer.numpy().astype(np.float64)
+            h += values[:count]
+            before, after = values[count], values[count + 1]
+            if not (after < 0.5 * before):
+                break
+        return h, math.sqrt(max(after, 0.0))
+
+    def combine(rows: wp.array, y: np.ndarray, out: wp.array) -> None:
+        """out += Σ_i y_i rows[i] (one kernel; subtract with −y)."""
+        neg = wp.array((-np.asarray(y)).astype(_numpy_dtype(sc)), dtype=sc, device=dev)
+        wp.launch(subtract, dim=n, inputs=[rows, neg, len(y), out], device=dev)
+
     x.zero_()
     r = V[0]
     wp.copy(r, b)
@@ -531,10 +559,9 @@ def fgmres(apply_K, apply_M, b: wp.array, x: wp.array, *, atol: float, restart: 
             z = Z[j] if flexible else Z[0]
             apply_M(V[j], z)
             apply_K(z, w)
-            for i in range(j + 1):  # modified Gram-Schmidt
-                H[i, j] = float(wp.utils.array_inner(w, V[i]))
-                wp.launch(axpby, dim=n, inputs=[sc(-H[i, j]), V[i], sc(1.0), w, w], device=dev)
-            H[j + 1, j] = math.sqrt(float(wp.utils.array_inner(w, w)))
+            h, norm = orthogonalise(j + 1)
+            H[: j + 1, j] = h
+            H[j + 1, j] = norm
             if H[j + 1, j] > 0.0:
                 wp.launch(axpby, dim=n, inputs=[sc(1.0 / H[j + 1, j]), w, sc(0.0), w, V[j + 1]], device=dev)
             for i in range(j):  # apply the previous Givens rotations to the new column
@@ -558,15 +585,14 @@ def fgmres(apply_K, apply_M, b: wp.array, x: wp.array, *, atol: float, restart: 
         y = np.linalg.solve(np.triu(H[:k, :k]), g[:k]) if k > 0 else np.zeros(0)
         if not np.all(np.isfinite(y)):
             break
-        if flexible:
-            for i in range(k):
-                wp.launch(axpby, dim=n, inputs=[sc(y[i]), Z[i], sc(1.0), x, x], device=dev)
-        else:  # x += M (V y)
-            w.zero_()
-            for i in range(k):
-                wp.launch(axpby, dim=n, inputs=[sc(y[i]), V[i], sc(1.0), w, w], device=dev)
-            apply_M(w, Z[0])
-            wp.launch(axpby, dim=n, inputs=[sc(1.0), Z[0], sc(1.0), x, x], device=dev)
+        if k > 0:
+            if flexible:
+                combine(Z, y, x)
+            else:  # x += M (V y)
+                w.zero_()
+                combine(V, y, w)
+                apply_M(w, Z[0])
+                wp.launch(axpby, dim=n, inputs=[sc(1.0), Z[0], sc(1.0), x, x], device=dev)
         apply_K(x, w)  # restart from the true residual
         r = V[0]
         wp.launch(axpby, dim=n, inputs=[sc(1.0), b, sc(-1.0), w, r], device=dev)
@@ -579,6 +605,10 @@ def fgmres(apply_K, apply_M, b: wp.array, x: wp.array, *, atol: float, restart: 
         # (GMRES plateaus before stiff-inclusion modes are resolved)
         early_restarts = floor is not None and not (k < restart and res > atol and total < max_iterations and early_restarts)
     return total
+
+
+def _numpy_dtype(scalar) -> type:
+    return np.float64 if scalar == wp.float64 else np.float32
 
 
 def default_restart(size: int, itemsize: int, *, flexible: bool = False, budget_bytes: float = 24.0e9) -> int:
