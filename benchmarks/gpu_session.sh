@@ -1,11 +1,12 @@
 #!/usr/bin/env bash
-# The GPU machine's part of a session, in pieces that each fit one 10-minute device call:
-#   bash benchmarks/gpu_session.sh tests    # the CUDA-parametrised tests + the CPU/CUDA agreement test
-#   bash benchmarks/gpu_session.sh kernels  # marker-kernel throughput and the model's per-stage times
-#   bash benchmarks/gpu_session.sh stokes   # Stokes GPU figures (T_eff, sinking sphere to 1e-8)
-# Expects warp staged by .gpu/stage.sh (PYTHONPATH=$PWD:/tmp/site) and $OUT for the results.
+# The GPU machine's part of a session, in two calls that each fit one 10-minute device call:
+#   bash benchmarks/gpu_session.sh a [seconds]   # CPU/CUDA agreement tests, marker kernels, per-stage model times
+#   bash benchmarks/gpu_session.sh b [seconds]   # Stokes: T_eff, sinking sphere to 1e-8 per method, the time-loop solve
+#   bash benchmarks/gpu_session.sh tests         # every CUDA-parametrised test (longer: compiles every kernel)
+# Expects warp staged by .gpu/stage.sh (PYTHONPATH=$PWD:/tmp/site) and $OUT for the results; all
+# output goes to $OUT/session_<part>.log, tables to $OUT (at most 8 files come back per call).
 # The CPU compiler (warp-clang.so) is not part of the staged wheel: .gpu/warp-clang.so.xz, when carried,
-# is unpacked so that CPU kernels (the agreement test) build there too.
+# is unpacked so that CPU kernels (the agreement tests) build there too.
 set -u
 OUT=${OUT:-out/gpu}
 mkdir -p "$OUT"
@@ -13,22 +14,26 @@ export PYTHONUNBUFFERED=1
 if [ -f .gpu/warp-clang.so.xz ] && [ ! -f /tmp/site/warp/bin/warp-clang.so ]; then
   xz -dc .gpu/warp-clang.so.xz > /tmp/site/warp/bin/warp-clang.so
 fi
-# each stage under its own time limit (seconds, 2nd argument), so the copy to $OUT still runs
 LIMIT=${2:-540}
+LOG="$OUT/session_${1:-none}.log"
+start=$(date +%s)
+left() { echo $((LIMIT - ($(date +%s) - start))); }
+nvidia-smi --query-gpu=name,memory.total,driver_version,clocks.sm,clocks.max.sm --format=csv >> "$LOG" 2>&1
 case "${1:-}" in
-  tests)
-    nvidia-smi --query-gpu=name,memory.total,driver_version,clocks.sm --format=csv | tee "$OUT/gpu.txt"
-    timeout "$LIMIT" python -m pytest -q -p no:cacheprovider tests -k "cuda" 2>&1 | tee "$OUT/pytest_cuda.log" | tail -15
+  a)
+    timeout $((LIMIT / 5)) python -m pytest -q -p no:cacheprovider tests -k "agree" -rs 2>&1 | tee -a "$LOG" | tail -4
+    timeout $(( $(left) / 3 )) python benchmarks/transfer.py --sizes 128 256 --out "$OUT" 2>&1 | grep -v "^Warp\|^   " | tee -a "$LOG"
+    timeout $(( $(left) - 10 )) python benchmarks/model_stages.py --device cuda --steps 3 --out "$OUT" 2>&1 | tee -a "$LOG" | tail -14
     ;;
-  kernels)
-    timeout $((LIMIT / 3)) python benchmarks/transfer.py --sizes 128 256 --out "$OUT" 2>&1 | tee "$OUT/transfer.log" | grep -v "^Warp\|^   "
-    timeout $((2 * LIMIT / 3)) python benchmarks/model_stages.py --device cuda --steps 3 --out "$OUT" 2>&1 | tee "$OUT/model_stages.log" | tail -14
-    ;;
-  stokes)
-    timeout "$LIMIT" python benchmarks/stokes.py --gpu 2>&1 | tee "$OUT/stokes_gpu.log" | tail -40
+  b)
+    timeout $(( $(left) - 10 )) python benchmarks/stokes.py --gpu --sizes "${SIZES:-128,256}" --pt-seconds "${PT_SECONDS:-15}" 2>&1 | tee -a "$LOG" | tail -30
     cp benchmarks/results/stokes_gpu_* "$OUT/" 2>/dev/null
     ;;
+  tests)
+    timeout "$LIMIT" python -m pytest -q -p no:cacheprovider tests -k "cuda" 2>&1 | tee -a "$LOG" | tail -15
+    ;;
   *)
-    echo "usage: $0 tests|kernels|stokes" >&2; exit 2
+    echo "usage: $0 a|b|tests [seconds]" >&2; exit 2
     ;;
 esac
+echo "part ${1:-} done in $(( $(date +%s) - start )) s" | tee -a "$LOG"
