@@ -2,6 +2,7 @@
 # The GPU machine's part of a session, in two calls that each fit one 10-minute device call:
 #   bash benchmarks/gpu_session.sh a [seconds]   # CPU/CUDA agreement tests, marker kernels, per-stage model times
 #   bash benchmarks/gpu_session.sh b [seconds]   # Stokes: T_eff, sinking sphere to 1e-8 per method, the time-loop solve
+#   bash benchmarks/gpu_session.sh all [seconds] # a and b shortened into one call
 #   bash benchmarks/gpu_session.sh tests         # every CUDA-parametrised test (longer: compiles every kernel)
 # Expects warp staged by .gpu/stage.sh (PYTHONPATH=$PWD:/tmp/site) and $OUT for the results; all
 # output goes to $OUT/session_<part>.log, tables to $OUT (at most 8 files come back per call).
@@ -29,11 +30,18 @@ case "${1:-}" in
     timeout $(( $(left) - 10 )) python benchmarks/stokes.py --gpu --sizes "${SIZES:-128,256}" --pt-seconds "${PT_SECONDS:-15}" 2>&1 | tee -a "$LOG" | tail -30
     cp benchmarks/results/stokes_gpu_* "$OUT/" 2>/dev/null
     ;;
+  all)  # a and b in one call, each piece shortened (when device time allows one call only)
+    timeout 120 python -m pytest -q -p no:cacheprovider tests -k "agree" -rs 2>&1 | tee -a "$LOG" | tail -4
+    timeout 90 python benchmarks/transfer.py --sizes 128 256 --out "$OUT" 2>&1 | grep -v "^Warp\|^   " | tee -a "$LOG"
+    timeout $(( $(left) / 2 )) python benchmarks/stokes.py --gpu --sizes 128,256 --pt-seconds 8 2>&1 | tee -a "$LOG" | tail -12
+    cp benchmarks/results/stokes_gpu_* "$OUT/" 2>/dev/null
+    timeout $(( $(left) - 10 )) python benchmarks/model_stages.py --device cuda --steps 2 --out "$OUT" 2>&1 | tee -a "$LOG" | tail -14
+    ;;
   tests)
     timeout "$LIMIT" python -m pytest -q -p no:cacheprovider tests -k "cuda" 2>&1 | tee -a "$LOG" | tail -15
     ;;
   *)
-    echo "usage: $0 a|b|tests [seconds]" >&2; exit 2
+    echo "usage: $0 a|b|all|tests [seconds]" >&2; exit 2
     ;;
 esac
 echo "part ${1:-} done in $(( $(date +%s) - start )) s" | tee -a "$LOG"
