@@ -295,15 +295,16 @@ class StokesSystem:
 
         Takes what the constructor takes. A mapping of GridFields on this grid (what the model's
         marker scatter produces; floats allowed for uniform locations) is copied and checked on
-        the device, with one integer read for the check; other forms are evaluated on the host as
+        the device, with one read of two counters for the checks; other forms are evaluated on the host as
         in the constructor. The device arrays keep their addresses, so the operator, the
         multigrid hierarchy built on this system (after its ``refresh()``) and any captured graph
         that reads them stay valid.
         """
         grid, dim = self.grid, self.dim
         locs = viscosity_locations(dim)
-        if _on_device(grid, viscosity, locs):
-            count = wp.zeros(1, dtype=wp.int32, device=grid.device)
+        counts = wp.zeros(2, dtype=wp.int32, device=grid.device)  # bad viscosity, bad density entries
+        device_viscosity = _on_device(grid, viscosity, locs)
+        if device_viscosity:
             nonpositive = K.vector_kernels(grid.scalar)[6]
             for at in locs:
                 value = viscosity[at]
@@ -311,12 +312,7 @@ class StokesSystem:
                     wp.copy(self.eta[at], value.data)
                 else:
                     self.eta[at].fill_(_positive_float(value, f"viscosity at {at!r}"))
-                wp.launch(nonpositive, dim=self.eta[at].size, inputs=[self.eta[at].flatten(), count], device=grid.device)
-            bad = int(count.numpy()[0])
-            if bad:
-                host = {at: self.eta[at].numpy() for at in locs}
-                for at, v in host.items():
-                    _check_positive(v, f"viscosity at {at!r}")
+                wp.launch(nonpositive, dim=self.eta[at].size, inputs=[self.eta[at].flatten(), counts], device=grid.device)
             self._eta_host = None
         else:
             eta = evaluate_viscosity(grid, viscosity)
@@ -328,14 +324,13 @@ class StokesSystem:
             g = np.asarray(g, dtype=np.float64)
             if g.shape != (dim,) or not np.all(np.isfinite(g)):
                 raise ValueError(f"gravity must be {dim} finite numbers, got {gravity!r}")
-            count = wp.zeros(1, dtype=wp.int32, device=grid.device)
             sc = grid.scalar
             axpby, _, _, nonfinite = K.vector_kernels(sc)[1:5]
             for d, at in enumerate(_COMPONENTS[:dim]):
                 value = density[at]
                 if isinstance(value, GridField):
                     rho = value.data.flatten()
-                    wp.launch(nonfinite, dim=rho.size, inputs=[rho, count], device=grid.device)
+                    wp.launch(nonfinite, dim=rho.size, inputs=[rho, counts[1:]], device=grid.device)
                     out = self.force[d].flatten()
                     wp.launch(axpby, dim=rho.size, inputs=[sc(g[d]), rho, sc(0.0), rho, out], device=grid.device)
                 else:
@@ -343,14 +338,18 @@ class StokesSystem:
                     if not np.isfinite(rho):
                         raise ValueError(f"density at {at!r} contains NaN or infinite values")
                     self.force[d].fill_(rho * float(g[d]))
-            if int(count.numpy()[0]):
-                raise ValueError(f"density contains NaN or infinite values ({int(count.numpy()[0])} entries)")
             self._force_host = None
         else:
             forces = evaluate_force(grid, density, g, body_force)
             for f, v in zip(self.force, forces):
                 f.assign(np.ascontiguousarray(v, dtype=grid.dtype))
             self._force_host = forces
+        bad_viscosity, bad_density = (int(c) for c in counts.numpy())  # the one host read of the device path
+        if bad_viscosity:
+            for at in locs:
+                _check_positive(self.eta[at].numpy(), f"viscosity at {at!r}")
+        if bad_density:
+            raise ValueError(f"density contains NaN or infinite values ({bad_density} entries)")
         if hasattr(self, "_inv_diag"):
             self._fill_inv_diag(self._inv_diag)
 
