@@ -277,3 +277,23 @@ def test_model_cpu_and_cuda_agree_to_solver_tolerance(method):
     assert gpu["time"] == pytest.approx(cpu["time"], rel=1e-7)
     np.testing.assert_allclose(gpu["x"], cpu["x"], rtol=0, atol=1e-8)
     np.testing.assert_allclose(gpu["F"], cpu["F"], rtol=0, atol=1e-7)
+
+
+def test_one_stokes_solver_serves_every_step(device):
+    """The model keeps its StokesSolver: the system and the multigrid hierarchy are built once and
+    updated in place; from the second step on the solve starts from the last flow (fewer iterations
+    than the same solve from zero, same answer within the tolerance)."""
+    model = block_scene(device, cells=24, stokes={"method": "multigrid", "rtol": 1e-9})
+    model.step()
+    solver = model._stokes_solver
+    system, hierarchy, eta = solver.system, solver.preconditioner, solver.system.eta["centers"].ptr
+    model.step()
+    model.step()
+    assert model._stokes_solver is solver and solver.system is system and solver.preconditioner is hierarchy
+    assert solver.system.eta["centers"].ptr == eta and solver.solves == 3
+    warm = model.stokes_solution
+    cold = wm.solve_stokes(model.grid, viscosity=model._viscosity_fields, density=model._density_fields,
+                           gravity=model.gravity, bc=model.bc, method="multigrid", rtol=1e-9)
+    assert warm.iterations < cold.iterations
+    for a, b in zip(warm.velocity.fields, cold.velocity.fields):
+        np.testing.assert_allclose(a.numpy(), b.numpy(), rtol=0, atol=1e-6 * np.abs(b.numpy()).max())
