@@ -30,13 +30,14 @@ from warpmic._kernels import interpolation_kernels as IK  # noqa: E402
 from warpmic.grid import lattice  # noqa: E402
 
 
-def run(n: int, dtype, device: str, shuffled: bool) -> list[dict]:
+def run(n: int, dtype, device: str, shuffled: bool, rows: list[dict], save=lambda: None, generic_with_f: bool = False) -> list[dict]:
+    """``generic_with_f``: also time RK4 with F through the generic sampler (its CUDA kernel takes
+    minutes to compile: left out by default; the fused sampler is what ``wm.advect`` uses)."""
     grid = wm.Grid(cells=(n, n, n), extent=(1.0, 1.0, 1.0), device=device, dtype=dtype)
     markers = wm.Markers.fill(grid, per_cell=2, jitter=0.5, seed=0)
     count = markers.count
     size = np.dtype(dtype).itemsize
     markers.add_field("rho", 3300.0)
-    rows = []
     sum_w, sum_wb = grid.zeros("nodes"), grid.zeros("nodes")
     lat = lattice(grid, "nodes")
     full, _, gather_k, runs = IK.transfer_kernels(3, grid.scalar)
@@ -48,6 +49,7 @@ def run(n: int, dtype, device: str, shuffled: bool) -> list[dict]:
                  effective_GBps=count * bytes_per_marker / seconds / 1e9)
         )
         print(f"  {kernel:28s} {order:9s} {n}^3 {np.dtype(dtype).name}: {seconds * 1e3:8.3f} ms  {count / seconds / 1e9:7.2f} G markers/s", flush=True)
+        save()
 
     sort_s = timed(markers.sort, device, repeat=3, inner=2, warmup=1)
     add("sort_by_cell", sort_s, 2 * (3 * size + size) + 16, "sorted")
@@ -93,7 +95,7 @@ def run(n: int, dtype, device: str, shuffled: bool) -> list[dict]:
                 wp.launch(plain, dim=count, inputs=[v.sampler(), markers.positions, dt, AK.RK4, *common], device=device)
 
             add("advect_rk4" + tag, timed(rk4, device), 6 * size, order)
-            if order == "sorted":
+            if order == "sorted" and (fused or generic_with_f):
                 F = wp.full(count, grid.mat(np.eye(3)), dtype=grid.mat, device=device)
                 with_f = AK.advection_kernels(3, grid.scalar, True, fused=fused)
 
@@ -111,6 +113,7 @@ def main() -> None:
     parser.add_argument("--sizes", type=int, nargs="+", default=[32])
     parser.add_argument("--dtypes", nargs="+", default=["float32", "float64"])
     parser.add_argument("--out", default=os.path.join(os.path.dirname(__file__), "results"))
+    parser.add_argument("--generic-with-f", action="store_true", help="also RK4 with F through the generic sampler (slow CUDA compile)")
     args = parser.parse_args()
     device = str(wm.resolve_device(args.device))
     meta = metadata(device)
@@ -118,13 +121,17 @@ def main() -> None:
     meta["copy_bandwidth_GBps"] = bandwidth / 1e9
     print(f"{meta['device_name']} warp {meta['warp']}: copy {bandwidth / 1e9:.0f} GB/s (read + write)", flush=True)
     rows = []
+    tag = f"transfer_{device_tag(meta)}_{meta['date'][:10]}"
+
+    def save() -> None:  # after every row: a run stopped at a time limit (e.g. while compiling) keeps what it measured
+        for r in rows:
+            r["fraction_of_copy_bw"] = r["effective_GBps"] * 1e9 / bandwidth
+        if rows:
+            write_table(os.path.join(args.out, tag), rows, meta, list(rows[0]))
+
     for n in args.sizes:
         for name in args.dtypes:
-            rows += run(n, np.dtype(name).type, device, shuffled=(n <= 128))
-    for r in rows:
-        r["fraction_of_copy_bw"] = r["effective_GBps"] * 1e9 / bandwidth
-    tag = f"transfer_{device_tag(meta)}_{meta['date'][:10]}"
-    write_table(os.path.join(args.out, tag), rows, meta, list(rows[0]))
+            run(n, np.dtype(name).type, device, shuffled=(n <= 128), rows=rows, save=save, generic_with_f=args.generic_with_f)
 
 
 if __name__ == "__main__":
