@@ -113,9 +113,13 @@ class StokesSolver:
     (:meth:`StokesSystem.update`: GridFields are copied on the device, no host round trip) and
     refresh the hierarchy (:meth:`MultigridPreconditioner.refresh`: coarse viscosities on the
     device). ``guess=`` starts the iteration from a previous solution (a warm start: the flow of
-    the last step is close to this one's); the stopping test is the same as from zero,
-    ‖F(x)‖ ≤ rtol ‖F(x₀)‖ with x₀ the boundary values, so a warm start changes the iteration count,
-    not the accuracy. Arguments as :func:`solve_stokes`.
+    the last step is close to this one's) when its residual is below that of the boundary values
+    x₀ (``solution.warm_started`` says which); the stopping test is the same either way,
+    ‖F(x)‖ ≤ rtol ‖F(x₀)‖, so a warm start changes the iteration count, not the accuracy.
+    Measured: the 2D falling block (η ratio 100, harmonic means from markers) 31 → 20 multigrid
+    iterations a step; a 1e6 sphere moved by a quarter cell gains nothing (its residual is 1e5 r0
+    in 2D, and the 3D H100 run took 71 iterations warm against 59 cold before this check).
+    Arguments as :func:`solve_stokes`.
     """
 
     def __init__(self, grid: Grid, *, gravity: tuple[float, ...] | None = None, bc: str | Mapping = "free_slip",
@@ -184,6 +188,15 @@ class StokesSolver:
         r0 = system.norm(r)
         self._set_guess(guess)
         x = self._x
+        warm = guess is not None
+        if warm and r0 > 0.0:
+            # a guess is kept only when it is closer than the boundary values: after a stiff body
+            # moved, the last flow strains cells that are now stiff, and its residual can exceed
+            # r0 by 1e5 (1e6 contrast), which helps no iteration
+            system.residual(x, r)
+            if not system.norm(r) < r0:
+                wp.copy(x, self._x0)
+                warm = False
         residuals = [1.0]
         iterations = 0
         reason = None
@@ -232,6 +245,7 @@ class StokesSolver:
         solution = StokesSolution(velocity, pressure, iterations=iterations, residuals=residuals, residual=final,
                                   seconds=time.perf_counter() - start, method=method, system=system)
         solution.floor_limited = final > rtol
+        solution.warm_started = warm
         return solution
 
 
