@@ -193,21 +193,29 @@ def test_solver_update_equals_a_fresh_solve(device, method):
 
 def test_solver_warm_start_saves_iterations(device):
     """A guess from the previous step (coefficients changed a little) converges in fewer iterations
-    to the same solution, within the tolerance."""
+    to the same solution, within the tolerance; a guess worse than zero (a stiff body moved: the old
+    flow strains cells that are now stiff) is dropped and the solve equals the cold one."""
     grid = wm.Grid(cells=(32, 32), extent=(1.0, 1.0), device=device)
     solver = wm.StokesSolver(grid, method="multigrid", rtol=1e-8)
-    block = lambda shift: (lambda *x: np.where((np.abs(x[0] - 0.5) < 0.2) & (np.abs(x[1] - 0.5 - shift) < 0.2), 1e4, 1.0))  # noqa: E731
-    dense = lambda shift: (lambda *x: 1.0 + 0.01 * ((np.abs(x[0] - 0.5) < 0.2) & (np.abs(x[1] - 0.5 - shift) < 0.2)))  # noqa: E731
-    eta0, rho0 = _fields(grid, block(0.0), dense(0.0))
-    previous = solver.solve(eta0, density=rho0)
-    eta1, rho1 = _fields(grid, block(-0.01), dense(-0.01))
-    cold = wm.solve_stokes(grid, viscosity=eta1, density=rho1, method="multigrid", rtol=1e-8)
-    warm = solver.solve(eta1, density=rho1, guess=(previous.velocity, previous.pressure))
-    assert warm.residual <= 1.01e-8
-    assert warm.iterations < cold.iterations, (warm.iterations, cold.iterations)
-    _close(warm, cold, 1e-5)
+
+    def block(shift, contrast):
+        inside = lambda *x: (np.abs(x[0] - 0.5) < 0.2) & (np.abs(x[1] - 0.5 - shift) < 0.2)  # noqa: E731
+        return _fields(grid, lambda *x: np.where(inside(*x), contrast, 1.0), lambda *x: 1.0 + 0.01 * inside(*x))
+
+    for contrast, shift, helps in ((3.0, 0.002, True), (1e4, 0.01, False)):
+        eta0, rho0 = block(0.0, contrast)
+        previous = solver.solve(eta0, density=rho0)
+        eta1, rho1 = block(-shift, contrast)
+        cold = wm.solve_stokes(grid, viscosity=eta1, density=rho1, method="multigrid", rtol=1e-8)
+        warm = solver.solve(eta1, density=rho1, guess=(previous.velocity, previous.pressure))
+        assert warm.residual <= 1.01e-8 and warm.warm_started == helps and not cold.warm_started
+        if helps:
+            assert warm.iterations < cold.iterations, (warm.iterations, cold.iterations)
+        else:
+            assert warm.iterations == cold.iterations
+        _close(warm, cold, 1e-5)
     again = solver.solve(eta1, density=rho1, guess=(warm.velocity, warm.pressure))  # already converged
-    assert again.iterations <= 1
+    assert again.warm_started and again.iterations <= 1
 
 
 def test_solver_update_rejects_bad_viscosity(device):
