@@ -333,7 +333,7 @@ def _block(dim: int, contrast: float):
                 density=lambda *x: np.where(inside(*x), 0.01, 0.0))
 
 
-def iteration_counts(device, dtype, sizes_2d: list[int], sizes_3d: list[int], cap_seconds: float) -> list[dict]:
+def iteration_counts(device, dtype, sizes_2d: list[int], sizes_3d: list[int], cap_seconds: float, suffix: str = "") -> list[dict]:
     """Iterations to rtol 1e-8 of multigrid and pseudo-transient, sinking block, contrasts 1, 1e3, 1e6.
 
     Each solve is capped at about ``cap_seconds`` (PT: from a measured iteration time; multigrid:
@@ -371,7 +371,7 @@ def iteration_counts(device, dtype, sizes_2d: list[int], sizes_3d: list[int], ca
     RESULTS.mkdir(parents=True, exist_ok=True)
     meta = metadata(device)
     meta["dtype"] = np.dtype(dtype).name
-    path = RESULTS / f"stokes_counts_{str(device).replace(':', '')}_{meta['dtype']}_{datetime.date.today().isoformat()}.csv"
+    path = RESULTS / f"stokes_counts_{str(device).replace(':', '')}_{meta['dtype']}_{datetime.date.today().isoformat()}{suffix}.csv"
     with open(path, "w", newline="") as f:
         for k, v in meta.items():
             f.write(f"# {k}: {v}\n")
@@ -394,6 +394,8 @@ def main() -> None:
     parser.add_argument("--sweep", action="store_true", help="--gpu: also run the error sweep on the GPU")
     parser.add_argument("--counts", action="store_true", help="iteration counts vs size and contrast (sinking block)")
     parser.add_argument("--counts-2d", default=None, help="--counts: square sizes (default 32..1024 on GPU, 32..128 on CPU)")
+    parser.add_argument("--cap-seconds", type=float, default=10.0, help="--counts on CPU: cap on each pseudo-transient solve [s]")
+    parser.add_argument("--suffix", default="", help="--counts: appended to the result file's name")
     parser.add_argument("--counts-3d", default=None, help="--counts: cube sizes (default 32..128 on GPU, 8..16 on CPU)")
     args = parser.parse_args()
     dtype = np.float64 if args.dtype == "float64" else np.float32
@@ -402,8 +404,8 @@ def main() -> None:
         gpu = device.is_cuda
         s2 = args.counts_2d or ("32,64,128,256,512,1024" if gpu else "32,64,128")
         s3 = args.counts_3d or ("32,64,128" if gpu else "8,16")
-        iteration_counts(device, dtype, [int(v) for v in s2.split(",")], [int(v) for v in s3.split(",")],
-                         args.pt_seconds if gpu else 10.0)
+        iteration_counts(device, dtype, [int(v) for v in s2.split(",") if v], [int(v) for v in s3.split(",") if v],
+                         args.pt_seconds if gpu else args.cap_seconds, suffix=args.suffix)
         return
     if args.gpu:
         device = wp.get_device(args.device or "cuda:0")
