@@ -22,7 +22,9 @@ left() { echo $((LIMIT - ($(date +%s) - start))); }
 nvidia-smi --query-gpu=name,memory.total,driver_version,clocks.sm,clocks.max.sm --format=csv >> "$LOG" 2>&1
 case "${1:-}" in
   a)
-    timeout $((LIMIT / 5)) python -m pytest -q -p no:cacheprovider tests -k "agree" -rs 2>&1 | tee -a "$LOG" | tail -4
+    # the agreement tests compile their CPU and CUDA kernels first (about 2 min cold on the H100; carry a
+    # warm WARP_CACHE_PATH to save the CPU half)
+    timeout $((LIMIT / 2)) python -m pytest -q -p no:cacheprovider tests -k "agree" -rs 2>&1 | tee -a "$LOG" | tail -4
     timeout $(( $(left) / 3 )) python benchmarks/transfer.py --sizes 128 256 --out "$OUT" 2>&1 | grep -v "^Warp\|^   " | tee -a "$LOG"
     timeout $(( $(left) - 10 )) python benchmarks/model_stages.py --device cuda --steps 3 --out "$OUT" 2>&1 | tee -a "$LOG" | tail -14
     ;;
