@@ -234,6 +234,7 @@ class MultigridPreconditioner:
         self.schur_inv = grid.zeros("centers")  # Ŝ⁻¹ at the cells (scaled continuity rows)
         self.input = system.zeros()
         self.output = system.zeros()
+        self.workspace: dict[str, wp.array] = {}  # the outer Krylov solver's vectors, kept across solves
         self._graph = None
         # the inner CG reads dot products on the host, so only the plain cycle is captured
         self._use_graph = use_cuda_graph and grid.device.is_cuda and self.inner_iterations <= 1
@@ -493,7 +494,7 @@ class MultigridPreconditioner:
 
 
 def fgmres(apply_K, apply_M, b: wp.array, x: wp.array, *, atol: float, restart: int, max_iterations: int,
-           r0: float, history: list[float], flexible: bool = True, floor=None) -> int:
+           r0: float, history: list[float], flexible: bool = True, floor=None, workspace: dict | None = None) -> int:
     """Right-preconditioned GMRES(restart) for K x = b from x = 0 (x is overwritten).
 
     ``apply_K(src, dst)``: dst = K src; ``apply_M(src, dst)``: dst ≈ K⁻¹ src. ``flexible`` (FGMRES,
@@ -512,11 +513,19 @@ def fgmres(apply_K, apply_M, b: wp.array, x: wp.array, *, atol: float, restart: 
     dots, subtract = MK.gram_schmidt_kernels(sc)
     n = b.shape[0]
     blocks = (n + MK.GS_TILE - 1) // MK.GS_TILE
-    V = wp.zeros((restart + 1, n), dtype=sc, device=dev)  # the basis, one row per vector
-    Z = wp.zeros((restart if flexible else 1, n), dtype=sc, device=dev)
-    w = wp.zeros(n, dtype=sc, device=dev)
-    coeffs = wp.zeros(restart + 3, dtype=sc, device=dev)  # h, ‖w‖² before, ‖w‖² after
-    again = wp.zeros(restart + 3, dtype=sc, device=dev)
+    workspace = {} if workspace is None else workspace
+
+    def buffer(name: str, shape) -> wp.array:  # kept across calls in ``workspace`` (a time loop's solves)
+        a = workspace.get(name)
+        if a is None or tuple(a.shape) != tuple(shape if isinstance(shape, tuple) else (shape,)) or a.dtype != sc:
+            a = workspace[name] = wp.zeros(shape, dtype=sc, device=dev)  # zeros: 0·y terms must not meet NaN garbage
+        return a
+
+    V = buffer("V", (restart + 1, n))  # the basis, one row per vector
+    Z = buffer("Z", (restart if flexible else 1, n))
+    w = buffer("w", n)
+    coeffs = buffer("coeffs", restart + 3)  # h, ‖w‖² before, ‖w‖² after
+    again = buffer("again", restart + 3)
 
     def orthogonalise(count: int) -> tuple[np.ndarray, float]:
         """w ⟂ V[:count] by classical Gram-Schmidt (one read of V and w for all dot products,
@@ -640,14 +649,15 @@ def solve_multigrid(system: StokesSystem, x: wp.array, *, r0: float, rtol: float
     if preconditioner is None:
         preconditioner = MultigridPreconditioner(system, **options)
     inner_iterations = preconditioner.inner_iterations
-    b = system.zeros()
+    work = preconditioner.workspace
+    if "b" not in work or work["b"].shape[0] != system.size:
+        work.update(b=system.zeros(), delta=system.zeros(), full=system.zeros())
+    b, delta, full = work["b"], work["delta"], work["full"]
     system.residual(x, b)
-    delta = system.zeros()
     history = [1.0]
     apply_K = lambda src, dst: system.apply(src, dst, dst, 1.0, 0.0)  # noqa: E731
     if restart is None:
         restart = default_restart(system.size, np.dtype(system.grid.dtype).itemsize, flexible=inner_iterations > 1)
-    full = system.zeros()
     axpby = K.vector_kernels(system.grid.scalar)[1]
     one = system.grid.scalar(1.0)
 
@@ -656,7 +666,8 @@ def solve_multigrid(system: StokesSystem, x: wp.array, *, r0: float, rtol: float
         return system.rounding_floor(full)
 
     iterations = fgmres(apply_K, preconditioner.apply, b, delta, atol=0.5 * rtol * r0, restart=min(restart, max_iterations),
-                        max_iterations=max_iterations, r0=r0, history=history, flexible=inner_iterations > 1, floor=floor)
+                        max_iterations=max_iterations, r0=r0, history=history, flexible=inner_iterations > 1, floor=floor,
+                        workspace=work)
     sc = system.grid.scalar
     wp.launch(K.vector_kernels(sc)[1], dim=system.size, inputs=[sc(1.0), delta, sc(1.0), x, x], device=system.grid.device)
     reason = None
