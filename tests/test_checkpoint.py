@@ -228,3 +228,17 @@ def test_checkpoint_options(device, tmp_path):
         wm.Simulation.restart(tmp_path, stop_iterations=3)
     with pytest.raises(ValueError, match="checkpoint_every must be a positive"):
         wm.Simulation(_drift(device), stop_iteration=1, checkpoint_dir=tmp_path, checkpoint_every=0)
+
+
+def test_restart_bit_for_bit_with_multigrid(tmp_path):
+    """The multigrid model keeps a StokesSolver and warm-starts each solve from the last flow; the
+    checkpoint holds that flow (velocity, pressure), so a restarted run solves from the same guess
+    with a freshly built, identical hierarchy and continues bit for bit on the CPU."""
+    def scene():
+        return block_scene("cpu", cells=12, stokes={"method": "multigrid", "rtol": 1e-9})
+
+    straight = wm.Simulation(scene(), stop_iteration=4).run()
+    wm.Simulation(scene(), stop_iteration=2, output_dir=tmp_path, checkpoint_every=2).run()
+    resumed = wm.Simulation.restart(tmp_path / "checkpoints" / "checkpoint_000002.npz", stop_iteration=4).run()
+    assert resumed.model.stokes_solution.warm_started
+    _assert_same(_state(straight), _state(resumed), "cpu")
