@@ -19,6 +19,8 @@ import runpy
 import sys
 from pathlib import Path
 
+from .simulation import Simulation
+
 __all__ = ["main", "SCENES", "scene_path"]
 
 EXAMPLES = Path(__file__).resolve().parents[1] / "examples"
@@ -98,6 +100,15 @@ def _parser() -> argparse.ArgumentParser:
     run.add_argument("--steps", type=int, default=None, help="stop after this many steps")
     run.add_argument("--until", type=float, default=None, help="stop at this model time (the scene's unit)")
     run.add_argument("--out", default=None, help="output directory (default: the scene's)")
+    run.add_argument("--checkpoint-every", type=int, default=None,
+                     help="write a checkpoint every N steps (into OUT/checkpoints) for simulations the scene starts")
+    restart = commands.add_parser("restart", help="continue a run from its checkpoint (a file, or a folder: its newest)")
+    restart.add_argument("checkpoint", help="checkpoint_NNNNNN.npz, or the folder holding them")
+    restart.add_argument("--device", default=None, help="where to continue (default: the device it was saved from)")
+    restart.add_argument("--steps", type=int, default=None, help="run this many more steps")
+    restart.add_argument("--until", type=float, default=None, help="stop at this model time [s, the model's unit]")
+    restart.add_argument("--out", default=None, help="output directory (default: the run's own)")
+    restart.add_argument("--checkpoint-every", type=int, default=None, help="checkpoint interval (default: as saved)")
     parser.epilog = "Options after a lone -- go to the scene unchanged, e.g. warpmic run falling-block -- --cells 128"
     return parser
 
@@ -134,13 +145,47 @@ def main(argv: list[str] | None = None) -> int:
         finally:
             sys.argv = saved
         return 0
+    if args.command == "restart":
+        return _restart(args)
     path = scene_path(args.scene)
+    if args.checkpoint_every is not None:
+        if args.checkpoint_every < 1:
+            raise SystemExit(f"warpmic: --checkpoint-every must be a positive number of steps, got {args.checkpoint_every}")
+        Simulation.default_checkpoint_every = args.checkpoint_every
     forwarded = []
     for option in ("device", "steps", "until", "out"):
         value = getattr(args, option)
         if value is not None:
             forwarded += [f"--{option}", str(value)]
-    run_script(path, forwarded + extra)
+    try:
+        run_script(path, forwarded + extra)
+    finally:
+        Simulation.default_checkpoint_every = None
+    return 0
+
+
+def _restart(args) -> int:
+    """``warpmic restart``: the saved simulation, continued (scene callbacks are not saved, so a
+    scene's own summary is not rewritten; the diagnostics, frames and checkpoints go on)."""
+    from .checkpoint import load
+
+    saved = load(args.checkpoint)
+    options = {}
+    if args.steps is not None:
+        if args.steps < 0:
+            raise SystemExit(f"warpmic: --steps must be non-negative, got {args.steps}")
+        options["stop_iteration"] = int(saved.iteration) + args.steps
+    if args.until is not None:
+        options["stop_time"] = args.until
+    if args.out is not None:
+        options["output_dir"] = args.out
+    if args.checkpoint_every is not None:
+        options["checkpoint_every"] = args.checkpoint_every
+    sim = Simulation.restart(saved.path, device=args.device, **options)
+    sim.run()
+    model = sim.model
+    print(f"restarted from {saved.path} (step {saved.iteration}): now step {model.iteration}, t = {model.time:.6g}, "
+          f"on {model.grid.device}; stopped: {sim.stop_reason}")
     return 0
 
 

@@ -70,6 +70,10 @@ class Simulation:
     are never touched.
     """
 
+    default_checkpoint_every: int | None = None
+    """The ``checkpoint_every`` of simulations that do not set one (``warpmic run --checkpoint-every``
+    sets it for the scenes it runs)."""
+
     def __init__(
         self,
         model: Model,
@@ -111,6 +115,8 @@ class Simulation:
             raise ValueError("vtk_every needs an output_dir to write the VTK files into")
         self.vtk = None if self.vtk_every is None else VtkSeries(self.output_dir)
         """The VTK files written so far (:class:`~warpmic.output.VtkSeries`), None without ``vtk_every``."""
+        if checkpoint_every is None and (output_dir is not None or checkpoint_dir is not None):
+            checkpoint_every = self.default_checkpoint_every  # only where there is a folder to write into
         self.checkpoint_every = None if checkpoint_every is None else int(checkpoint_every)
         if self.checkpoint_every is not None and self.checkpoint_every < 1:
             raise ValueError(f"checkpoint_every must be a positive number of steps, got {checkpoint_every!r}")
