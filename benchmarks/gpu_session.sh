@@ -2,6 +2,7 @@
 # The GPU machine's part of a session, in two calls that each fit one 10-minute device call:
 #   bash benchmarks/gpu_session.sh a [seconds]   # CPU/CUDA agreement tests, marker kernels, per-stage model times
 #   bash benchmarks/gpu_session.sh b [seconds]   # Stokes: T_eff, sinking sphere to 1e-8 per method, the time-loop solve
+#   bash benchmarks/gpu_session.sh c [seconds]   # Stokes iteration counts 256²…1024², 32³…256³
 #   bash benchmarks/gpu_session.sh all [seconds] # a and b shortened into one call
 #   bash benchmarks/gpu_session.sh tests         # every CUDA-parametrised test (longer: compiles every kernel)
 # Expects warp staged by .gpu/stage.sh (PYTHONPATH=$PWD:/tmp/site) and $OUT for the results; all
@@ -32,6 +33,11 @@ case "${1:-}" in
     timeout $(( $(left) - 10 )) python benchmarks/stokes.py --gpu --sizes "${SIZES:-128,256}" --pt-seconds "${PT_SECONDS:-15}" 2>&1 | tee -a "$LOG" | tail -30
     cp benchmarks/results/stokes_gpu_* "$OUT/" 2>/dev/null
     ;;
+  c)  # iteration counts to rtol 1e-8, sinking block, contrasts 1, 1e3, 1e6 (the CPU table stops at 512² / 32³)
+    timeout $(( $(left) - 10 )) python benchmarks/stokes.py --counts --counts-2d 256,512,1024 --counts-3d 32,64,128,256 \
+      --pt-seconds "${PT_SECONDS:-15}" 2>&1 | tee -a "$LOG" | tail -30
+    cp benchmarks/results/stokes_counts_cuda* "$OUT/" 2>/dev/null
+    ;;
   all)  # a and b in one call, each piece shortened (when device time allows one call only)
     timeout 120 python -m pytest -q -p no:cacheprovider tests -k "agree" -rs 2>&1 | tee -a "$LOG" | tail -4
     timeout 90 python benchmarks/transfer.py --sizes 128 256 --out "$OUT" 2>&1 | grep -v "^Warp\|^   " | tee -a "$LOG"
@@ -43,7 +49,7 @@ case "${1:-}" in
     timeout "$LIMIT" python -m pytest -q -p no:cacheprovider tests -k "cuda" 2>&1 | tee -a "$LOG" | tail -15
     ;;
   *)
-    echo "usage: $0 a|b|all|tests [seconds]" >&2; exit 2
+    echo "usage: $0 a|b|c|all|tests [seconds]" >&2; exit 2
     ;;
 esac
 echo "part ${1:-} done in $(( $(date +%s) - start )) s" | tee -a "$LOG"
