@@ -340,6 +340,20 @@ def iteration_counts(device, dtype, sizes_2d: list[int], sizes_3d: list[int], ca
     300 iterations) and reported as not converged where it stops.
     """
     rows = []
+    RESULTS.mkdir(parents=True, exist_ok=True)
+    meta = metadata(device)
+    meta["dtype"] = np.dtype(dtype).name
+    path = RESULTS / f"stokes_counts_{str(device).replace(':', '')}_{meta['dtype']}_{datetime.date.today().isoformat()}{suffix}.csv"
+
+    def save() -> None:
+        with open(path, "w", newline="") as f:
+            for k, v in meta.items():
+                f.write(f"# {k}: {v}\n")
+            keys = sorted({k for r in rows for k in r}, key=lambda k: list(rows[0]).index(k) if k in rows[0] else 99)
+            writer = csv.DictWriter(f, fieldnames=keys)
+            writer.writeheader()
+            writer.writerows(rows)
+
     for dim, sizes in ((2, sizes_2d), (3, sizes_3d)):
         for n in sizes:
             grid = wm.Grid(cells=(n,) * dim, extent=(1.0,) * dim, device=device, dtype=dtype)
@@ -368,17 +382,7 @@ def iteration_counts(device, dtype, sizes_2d: list[int], sizes_3d: list[int], ca
                                    message=str(error))
                     rows.append(row)
                     print(row, flush=True)
-    RESULTS.mkdir(parents=True, exist_ok=True)
-    meta = metadata(device)
-    meta["dtype"] = np.dtype(dtype).name
-    path = RESULTS / f"stokes_counts_{str(device).replace(':', '')}_{meta['dtype']}_{datetime.date.today().isoformat()}{suffix}.csv"
-    with open(path, "w", newline="") as f:
-        for k, v in meta.items():
-            f.write(f"# {k}: {v}\n")
-        keys = sorted({k for r in rows for k in r}, key=lambda k: list(rows[0]).index(k) if k in rows[0] else 99)
-        writer = csv.DictWriter(f, fieldnames=keys)
-        writer.writeheader()
-        writer.writerows(rows)
+                    save()  # after every row: a run stopped at a time limit keeps what it measured
     print(f"wrote {path}")
     return rows
 
