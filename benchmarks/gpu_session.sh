@@ -1,6 +1,7 @@
 #!/usr/bin/env bash
 # The GPU machine's part of a session, in two calls that each fit one 10-minute device call:
-#   bash benchmarks/gpu_session.sh a [seconds]   # CPU/CUDA agreement tests, marker kernels, per-stage model times
+#   bash benchmarks/gpu_session.sh a [seconds]   # CPU/CUDA agreement tests (kinematic 2D/3D, dynamic model), marker kernels
+#   bash benchmarks/gpu_session.sh stages [s]    # per-stage model times
 #   bash benchmarks/gpu_session.sh b [seconds]   # Stokes: T_eff, sinking sphere to 1e-8 per method, the time-loop solve
 #   bash benchmarks/gpu_session.sh c [seconds]   # Stokes iteration counts 256²…1024², 32³…256³
 #   bash benchmarks/gpu_session.sh all [seconds] # a and b shortened into one call
@@ -26,16 +27,19 @@ case "${1:-}" in
     # the agreement tests compile their CPU and CUDA kernels first (about 2 min cold on the H100; carry a
     # warm WARP_CACHE_PATH to save the CPU half)
     timeout $((LIMIT / 2)) python -m pytest -q -p no:cacheprovider tests -k "agree" -rs 2>&1 | tee -a "$LOG" | tail -4
-    timeout $(( $(left) / 3 )) python benchmarks/transfer.py --sizes 128 256 --out "$OUT" 2>&1 | grep -v "^Warp\|^   " | tee -a "$LOG"
-    timeout $(( $(left) - 10 )) python benchmarks/model_stages.py --device cuda --steps 3 --out "$OUT" 2>&1 | tee -a "$LOG" | tail -14
+    timeout $(( $(left) - 10 )) python benchmarks/transfer.py --sizes 128 256 --out "$OUT" 2>&1 | grep -v "^Warp\|^   \|^wrote" | tee -a "$LOG"
+    ;;
+  stages)  # per-stage model times (2D 1024², 3D 128³, f32/f64), more steps than the first H100 run
+    timeout $(( $(left) - 10 )) python benchmarks/model_stages.py --device cuda --steps 6 --out "$OUT" 2>&1 | tee -a "$LOG" | tail -14
     ;;
   b)
     timeout $(( $(left) - 10 )) python benchmarks/stokes.py --gpu --sizes "${SIZES:-128,256}" --pt-seconds "${PT_SECONDS:-15}" 2>&1 | tee -a "$LOG" | tail -30
     cp benchmarks/results/stokes_gpu_* "$OUT/" 2>/dev/null
     ;;
   c)  # iteration counts to rtol 1e-8, sinking block, contrasts 1, 1e3, 1e6 (the CPU table stops at 512² / 32³)
-    timeout $(( $(left) - 10 )) python benchmarks/stokes.py --counts --counts-2d 256,512,1024 --counts-3d 32,64,128,256 \
+    timeout $(( 2 * $(left) / 3 )) python benchmarks/stokes.py --counts --counts-2d 256,512,1024 --counts-3d 32,64,128,256 \
       --pt-seconds "${PT_SECONDS:-15}" 2>&1 | tee -a "$LOG" | tail -30
+    timeout $(( $(left) - 10 )) python benchmarks/stokes.py --gpu --sweep --sizes 64 --pt-seconds 5 2>&1 | tee -a "$LOG" | tail -10
     cp benchmarks/results/stokes_counts_cuda* "$OUT/" 2>/dev/null
     ;;
   all)  # a and b in one call, each piece shortened (when device time allows one call only)
@@ -49,7 +53,7 @@ case "${1:-}" in
     timeout "$LIMIT" python -m pytest -q -p no:cacheprovider tests -k "cuda" 2>&1 | tee -a "$LOG" | tail -15
     ;;
   *)
-    echo "usage: $0 a|b|c|all|tests [seconds]" >&2; exit 2
+    echo "usage: $0 a|stages|b|c|all|tests [seconds]" >&2; exit 2
     ;;
 esac
 echo "part ${1:-} done in $(( $(date +%s) - start )) s" | tee -a "$LOG"
