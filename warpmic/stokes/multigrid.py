@@ -20,7 +20,11 @@ unknowns, solved by its dense inverse on the device. Each level rediscretises A 
 averaged from the level above (arithmetic mean over the coarse node's tent, see
 :func:`coarsen_viscosity`),
 and smooths with ``smoothing_steps`` Chebyshev iterations of D⁻¹A (D = diagonal) on
-[0.2, 1.15] λ_max, λ_max estimated by 20 power iterations (which underestimate it by 5-10 %).
+[0.05, 1.15] λ_max, λ_max estimated by 20 power iterations (which underestimate it by 5-10 %).
+The wide interval damps more of the smooth error each step: against [0.2, 1.15] it takes 13-25 %
+fewer outer iterations at 1e3-1e6 contrasts at the same cost per cycle (2D block 128²: 38 → 29;
+SolCx 128²: 33 → 29; 3D block 32³: 36 → 30; 3D sphere 48³: 32 → 24), one more (13 → 14) when the
+viscosity is uniform; [0.03, 1.15] is no better.
 ``deflate=True`` adds the rigid-body motions of stiff bodies (:func:`rigid_body_modes`) as a
 deflation space around the V-cycle: it halves V-cycle-preconditioned CG on the velocity block
 with a 1e6 inclusion (16³: 34 → 19) and the outer iterations with ``inner_iterations=4`` (34 →
@@ -202,7 +206,7 @@ class MultigridPreconditioner:
 
     def __init__(self, system: StokesSystem, *, smoothing_steps: int = 4, coarsest_size: int = 1500,
                  max_levels: int = 20, eigen_iterations: int = 20, viscosity_mean: str = "arithmetic",
-                 cycle: str = "V", chebyshev_interval: tuple[float, float] = (0.2, 1.15),
+                 cycle: str = "V", chebyshev_interval: tuple[float, float] = (0.05, 1.15),
                  inner_iterations: int = 1, smoothing_growth: int = 1, deflate: bool = False,
                  use_cuda_graph: bool = True) -> None:
         self.system = system
