@@ -116,7 +116,7 @@ class StokesSolver:
     the last step is close to this one's) when its residual is below that of the boundary values
     x₀ (``solution.warm_started`` says which); the stopping test is the same either way,
     ‖F(x)‖ ≤ rtol ‖F(x₀)‖, so a warm start changes the iteration count, not the accuracy.
-    Measured: the 2D falling block (η ratio 100, harmonic means from markers) 31 → 20 multigrid
+    Measured: the 2D falling block (η ratio 100, harmonic means from markers) 26 → 16-17 multigrid
     iterations a step; a 1e6 sphere moved by a quarter cell gains nothing (its residual is 1e5 r0
     in 2D, and the 3D H100 run took 71 iterations warm against 59 cold before this check).
     Arguments as :func:`solve_stokes`.
