@@ -105,3 +105,60 @@ def test_schur_diagonal_hand_computed(device):
     mg = MultigridPreconditioner(StokesSystem(grid, 2.0), coarsest_size=10)
     s = mg.schur_inv.numpy()
     np.testing.assert_allclose(s[2:-2, 2:-2], -1.5 / 8.0, rtol=1e-13)
+
+
+@pytest.mark.parametrize("n", [1, 255, 256, 1000])
+@pytest.mark.parametrize("dtype", [np.float64, np.float32])
+def test_gram_schmidt_kernels_against_numpy(device, n, dtype):
+    """The FGMRES multi-dot (tiles of 256, a partial last tile) and the combined update."""
+    import warp as wp
+
+    from warpmic._kernels import multigrid_kernels as MK
+
+    sc = wp.float64 if dtype == np.float64 else wp.float32
+    dots, subtract = MK.gram_schmidt_kernels(sc)
+    rng = np.random.default_rng(n)
+    V, w = rng.standard_normal((5, n)).astype(dtype), rng.standard_normal(n).astype(dtype)
+    Vd, wd = wp.array(V, dtype=sc, device=device), wp.array(w, dtype=sc, device=device)
+    out = wp.zeros(5, dtype=sc, device=device)
+    wp.launch_tiled(dots, dim=[(n + MK.GS_TILE - 1) // MK.GS_TILE], inputs=[Vd, wd, 4, out], block_dim=MK.GS_TILE, device=device)
+    expected = np.concatenate([V[:4].astype(np.float64) @ w, [w.astype(np.float64) @ w]])
+    tol = 1e-13 if dtype == np.float64 else 2e-6
+    np.testing.assert_allclose(out.numpy(), expected, rtol=tol, atol=tol * np.sqrt(n))
+    h = wp.array(expected[:3].astype(dtype), dtype=sc, device=device)
+    wp.launch(subtract, dim=n, inputs=[Vd, h, 3, wd], device=device)
+    np.testing.assert_allclose(wd.numpy(), w - expected[:3] @ V[:3], rtol=tol, atol=tol * 10)
+
+
+def test_fgmres_basis_stays_orthonormal(device):
+    """Run FGMRES (identity preconditioner) on a small SPD tridiagonal system: the classical
+    Gram-Schmidt with its second pass keeps V orthonormal and the solve converges."""
+    import warp as wp
+
+    from warpmic.stokes.multigrid import fgmres
+
+    n = 300
+    diag = np.linspace(1.0, 1e4, n)  # condition number 1e4: orthogonality is tested, not only convergence
+    A = np.diag(diag) + np.diag(np.full(n - 1, 0.3), 1) + np.diag(np.full(n - 1, 0.3), -1)
+    Ad = wp.array(A, dtype=wp.float64, device=device)
+    from warpmic._kernels import multigrid_kernels as MK
+
+    matvec = MK.chebyshev_kernels(wp.float64)[2]  # out = M x (dense)
+
+    def apply_K(src, dst):
+        wp.launch(matvec, dim=n, inputs=[Ad, src, dst], device=device)
+
+    def apply_M(src, dst):
+        wp.copy(dst, src)
+
+    rng = np.random.default_rng(1)
+    b_np = rng.standard_normal(n)
+    b, x = wp.array(b_np, dtype=wp.float64, device=device), wp.zeros(n, dtype=wp.float64, device=device)
+    workspace, history = {}, [1.0]
+    r0 = float(np.linalg.norm(b_np))
+    iterations = fgmres(apply_K, apply_M, b, x, atol=1e-10 * r0, restart=n, max_iterations=n, r0=r0,
+                        history=history, flexible=False, workspace=workspace)
+    assert np.linalg.norm(A @ x.numpy() - b_np) <= 1e-9 * r0 and 10 < iterations < n  # one cycle: no restart
+    V = workspace["V"].numpy()[1: iterations + 1]  # row 0 holds the final residual (the next cycle's start)
+    loss = np.abs(V @ V.T - np.eye(len(V))).max()
+    assert loss < 1e-13, loss  # orthonormal to rounding over the whole cycle
