@@ -162,3 +162,40 @@ def test_fgmres_basis_stays_orthonormal(device):
     V = workspace["V"].numpy()[1: iterations + 1]  # row 0 holds the final residual (the next cycle's start)
     loss = np.abs(V @ V.T - np.eye(len(V))).max()
     assert loss < 1e-13, loss  # orthonormal to rounding over the whole cycle
+
+
+@pytest.mark.parametrize("cells", [(7, 5), (5, 4, 3)])
+def test_pseudo_transient_parameters_against_host_formulas(device, cells):
+    """The pseudo-time steps built on the device equal the numpy formulas: η_loc = 3^dim local
+    maximum (clamped at the walls), dtau_c = vpdt L / (Re η_loc), G_c = vpdt² / (dtau_c (r + 2)),
+    dtau at the v_d nodes and G at the shear nodes = minimum of the cells beside them."""
+    from scipy.ndimage import maximum_filter
+
+    from warpmic.stokes.system import shear_location
+
+    dim = len(cells)
+    grid = wm.Grid(cells=cells, extent=(1.0, 0.8, 0.6)[:dim], device=device)
+    rng = np.random.default_rng(dim)
+    eta = {at: np.exp(4.0 * rng.standard_normal(grid.shape(at))) for at in (("centers", "nodes") if dim == 2 else ("centers", "xy", "xz", "yz"))}
+    system = StokesSystem(grid, eta)
+    reynolds, ratio = 5.0 * np.pi, 1.0
+    pt = PseudoTransient(system, system.initial_guess(), reynolds=reynolds, ratio=ratio)
+
+    def to_nodes(values, axes):
+        out = values
+        for axis in axes:
+            pad = [(0, 0)] * values.ndim
+            pad[axis] = (1, 1)
+            padded = np.pad(out, pad, mode="edge")
+            out = np.minimum(np.take(padded, range(padded.shape[axis] - 1), axis), np.take(padded, range(1, padded.shape[axis]), axis))
+        return out
+
+    vpdt = 0.9 / np.sqrt(dim) * min(grid.spacing)
+    dtau_c = vpdt * max(grid.extent) / (reynolds * maximum_filter(eta["centers"], size=3, mode="nearest"))
+    G_c = vpdt**2 / (dtau_c * (ratio + 2.0))
+    np.testing.assert_allclose(pt.G_c.numpy(), G_c, rtol=1e-12)
+    for d in range(dim):
+        np.testing.assert_allclose(pt.dtau[d].numpy(), to_nodes(dtau_c, [d]), rtol=1e-12)
+    for pair in pt.pairs:
+        assert pt.G_s[pair].shape == grid.shape(shear_location(dim, *pair))
+        np.testing.assert_allclose(pt.G_s[pair].numpy(), to_nodes(G_c, list(pair)), rtol=1e-12)

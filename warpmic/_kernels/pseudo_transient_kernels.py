@@ -166,9 +166,84 @@ def velocity_kernel(dim: int, scalar: type, d: int):
     return velocity3
 
 
+@functools.cache
+def parameter_kernels(dim: int, scalar: type):
+    """The pseudo-time steps of :class:`~warpmic.stokes.pseudo_transient.PseudoTransient`, on the device.
+
+    ``centres``: η_loc = max of η_n over the 3^dim cells around (indices clamped at the walls),
+    dtau_c = c1 / η_loc, G_c = c2 η_loc. ``to_nodes``: out[m] = min of a centre field over the cells
+    next to node m along the staggered axes (``stagger[a]`` = 1: the node sits between cells
+    m_a − 1 and m_a, clamped at the walls), e.g. dtau at the v_d nodes and G at the shear nodes.
+    """
+    _, veci, _, _, _ = types(dim, scalar)
+    array = wp.array(dtype=scalar, ndim=dim)
+    read, _ = index_funcs(dim, scalar)
+
+    @wp.func
+    def clamped(c: veci, cells: veci) -> veci:
+        out = c
+        for a in range(dim):
+            out[a] = wp.clamp(c[a], 0, cells[a] - 1)
+        return out
+
+    @wp.func
+    def local_max(eta: array, c: veci, cells: veci) -> scalar:
+        m = read(eta, c)
+        for i in range(-1, 2):
+            for j in range(-1, 2):
+                if wp.static(dim == 2):
+                    m = wp.max(m, read(eta, clamped(c + veci(i, j), cells)))
+                else:
+                    for k in range(-1, 2):
+                        m = wp.max(m, read(eta, clamped(c + veci(i, j, k), cells)))
+        return m
+
+    @wp.func
+    def node_min(src: array, n: veci, stagger: veci, cells: veci) -> scalar:
+        m = read(src, clamped(n, cells))
+        for i in range(stagger[0] + 1):
+            for j in range(stagger[1] + 1):
+                if wp.static(dim == 2):
+                    m = wp.min(m, read(src, clamped(n - veci(i, j), cells)))
+                else:
+                    for k in range(stagger[2] + 1):
+                        m = wp.min(m, read(src, clamped(n - veci(i, j, k), cells)))
+        return m
+
+    if dim == 2:
+        @wp.kernel(module="unique")
+        def centres2(eta: array, cells: veci, c1: scalar, c2: scalar, dtau: array, G: array):
+            i, j = wp.tid()
+            m = local_max(eta, veci(i, j), cells)
+            dtau[i, j] = c1 / m
+            G[i, j] = c2 * m
+
+        @wp.kernel(module="unique")
+        def to_nodes2(src: array, stagger: veci, cells: veci, out: array):
+            i, j = wp.tid()
+            out[i, j] = node_min(src, veci(i, j), stagger, cells)
+
+        return centres2, to_nodes2
+
+    @wp.kernel(module="unique")
+    def centres3(eta: array, cells: veci, c1: scalar, c2: scalar, dtau: array, G: array):
+        i, j, k = wp.tid()
+        m = local_max(eta, veci(i, j, k), cells)
+        dtau[i, j, k] = c1 / m
+        G[i, j, k] = c2 * m
+
+    @wp.kernel(module="unique")
+    def to_nodes3(src: array, stagger: veci, cells: veci, out: array):
+        i, j, k = wp.tid()
+        out[i, j, k] = node_min(src, veci(i, j, k), stagger, cells)
+
+    return centres3, to_nodes3
+
+
 for _dim in DIMS:
     for _scalar in SCALARS:
         centre_kernel(_dim, _scalar)
+        parameter_kernels(_dim, _scalar)
         for _d in range(_dim):
             velocity_kernel(_dim, _scalar, _d)
             for _j in range(_d + 1, _dim):

@@ -21,7 +21,6 @@ import warnings
 
 import numpy as np
 import warp as wp
-from scipy.ndimage import maximum_filter
 
 from .._kernels import pseudo_transient_kernels as PK
 from .._kernels import stokes_kernels as K
@@ -29,21 +28,6 @@ from .._kernels.stokes_kernels import tangential_axes
 from .system import StokesSystem, shear_location
 
 __all__ = ["PseudoTransient", "solve_pseudo_transient"]
-
-SHEAR_COMBINE = np.minimum
-
-
-def _to_nodes(values: np.ndarray, axes: list[int], combine=np.minimum) -> np.ndarray:
-    """Centre values combined (default: minimum) onto the nodes between cells along ``axes``."""
-    out = values
-    for axis in axes:
-        pad = [(0, 0)] * values.ndim
-        pad[axis] = (1, 1)
-        padded = np.pad(out, pad, mode="edge")
-        n = padded.shape[axis]
-        out = combine(np.take(padded, range(n - 1), axis), np.take(padded, range(1, n), axis))
-    return out
-
 
 class PseudoTransient:
     """The APT iteration of one :class:`StokesSystem`, on a flat solution vector x (updated in place)."""
@@ -56,16 +40,27 @@ class PseudoTransient:
         cfl = 0.9 / math.sqrt(dim) if cfl is None else float(cfl)
         vpdt = cfl * min(grid.spacing)
         length = max(grid.extent)
-        eta_c = system.eta_np["centers"]
-        eta_loc = maximum_filter(eta_c, size=3, mode="nearest")
-        dtau_c = vpdt * length / (reynolds * eta_loc)
-        G_c = vpdt**2 / (dtau_c * (ratio + 2.0))
-        arr = lambda a: wp.array(np.ascontiguousarray(a, dtype=grid.dtype), dtype=grid.scalar, device=grid.device)  # noqa: E731
-        self.ratio = grid.scalar(ratio)
-        self.G_c = arr(G_c)
-        self.dtau = [arr(_to_nodes(dtau_c, [d])) for d in range(dim)]
+        # on the device (no copy of η to the host per solve): η_loc = the 3^dim local maximum of η_n,
+        # dtau_c = vpdt L / (Re η_loc), G_c = vpdt² / (dtau_c (r + 2)); dtau at the v_d nodes and G
+        # at the shear nodes are the minima of the cells beside them
+        sc, dev = grid.scalar, grid.device
+        veci = wp.types.vector(dim, wp.int32)
+        centres, to_nodes = PK.parameter_kernels(dim, sc)
+        dtau_c, self.G_c = grid.zeros("centers"), grid.zeros("centers")
+        wp.launch(centres, dim=grid.cells, device=dev,
+                  inputs=[system.eta["centers"], system.cells_v, sc(vpdt * length / reynolds),
+                          sc(vpdt * reynolds / (length * (ratio + 2.0))), dtau_c, self.G_c])
+        self.ratio = sc(ratio)
         self.pairs = [(d, j) for d in range(dim) for j in range(d + 1, dim)]
-        self.G_s = {pair: arr(_to_nodes(G_c, list(pair), SHEAR_COMBINE)) for pair in self.pairs}
+
+        def nodes(src: wp.array, axes, at: str) -> wp.array:
+            out = grid.zeros(at)
+            wp.launch(to_nodes, dim=grid.shape(at), device=dev,
+                      inputs=[src, veci(*(1 if a in axes else 0 for a in range(dim))), system.cells_v, out])
+            return out
+
+        self.dtau = [nodes(dtau_c, (d,), ("vx", "vy", "vz")[d]) for d in range(dim)]
+        self.G_s = {pair: nodes(self.G_c, pair, shear_location(dim, *pair)) for pair in self.pairs}
         self.tau_n = [grid.zeros("centers") for _ in range(dim)]
         self.tau_s = {pair: grid.zeros(shear_location(dim, *pair)) for pair in self.pairs}
         self.r = system.zeros()
