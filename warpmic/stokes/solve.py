@@ -120,6 +120,11 @@ class StokesSolver:
     iterations a step; a 1e6 sphere moved by a quarter cell gains nothing (its residual is 1e5 r0
     in 2D, and the 3D H100 run took 71 iterations warm against 59 cold before this check).
     Arguments as :func:`solve_stokes`.
+
+    What crosses to the host per solve: scalars (norms, the coefficient checks' counters, the
+    Krylov coefficients) and, for multigrid, the coarsest level's viscosity (a few thousand values)
+    to invert its velocity block; the pseudo-transient steps are built on the device too. With
+    ``deflate=True`` the rigid-body modes are found on the host.
     """
 
     def __init__(self, grid: Grid, *, gravity: tuple[float, ...] | None = None, bc: str | Mapping = "free_slip",
