@@ -44,6 +44,28 @@ BOUNDARY_SCRIPT = textwrap.dedent(
     """
 )
 
+STOKES_SCRIPT = textwrap.dedent(
+    """
+    import warp as wp
+    wp.config.mode = "debug"
+    import warpmic as wm
+    from warpmic.stokes.pseudo_transient import PseudoTransient
+    from warpmic.stokes.system import StokesSystem
+
+    # odd and even counts: partial Gram-Schmidt tiles, uneven coarsening, clamped parameter stencils
+    for cells in ((7, 5), (5, 4, 3)):
+        grid = wm.Grid(cells=cells, extent=(1.0,) * len(cells), device="cpu")
+        eta = lambda *x: 1.0 + 10.0 * (x[0] > 0.5)
+        system = StokesSystem(grid, eta, density=lambda *x: x[-1])
+        PseudoTransient(system, system.initial_guess()).iterate(2)
+        solver = wm.StokesSolver(grid, method="multigrid", bc={"top": "no_slip"})
+        first = solver.solve(eta, density=lambda *x: x[-1])
+        solver.solve(lambda *x: 2.0 + x[0], density=lambda *x: x[-1], guess=(first.velocity, first.pressure))
+        wm.solve_stokes(grid, viscosity=eta, density=lambda *x: x[-1], method="pseudo_transient", rtol=1e-3)
+    print("bounds ok")
+    """
+)
+
 PLANTED_SCRIPT = textwrap.dedent(
     """
     import warp as wp
@@ -79,4 +101,12 @@ def test_debug_mode_catches_a_planted_out_of_bounds_write(tmp_path):
 @pytest.mark.slow
 def test_boundary_markers_stay_in_bounds_under_debug_mode(tmp_path):
     result = _run(BOUNDARY_SCRIPT, tmp_path)
+    assert result.returncode == 0 and "bounds ok" in result.stdout, result.stdout[-3000:] + result.stderr[-3000:]
+
+
+@pytest.mark.slow
+def test_stokes_kernels_stay_in_bounds_under_debug_mode(tmp_path):
+    """The Stokes solvers' kernels (operator, multigrid transfers and coarsening, tiled Gram-Schmidt,
+    pseudo-transient steps and their parameters, the solver's in-place update and guess) under debug mode."""
+    result = _run(STOKES_SCRIPT, tmp_path)
     assert result.returncode == 0 and "bounds ok" in result.stdout, result.stdout[-3000:] + result.stderr[-3000:]
