@@ -232,3 +232,26 @@ def test_solver_update_rejects_bad_viscosity(device):
     eta["centers"] = wm.GridField.from_numpy(grid, np.abs(values), at="centers")
     with pytest.raises(ValueError, match="density.*NaN"):
         solver.solve(eta, density=rho)
+
+
+def test_uniform_viscosity_skips_the_refresh(device, monkeypatch):
+    """The same uniform viscosity again (an isoviscous scene's every step) needs no multigrid
+    refresh; a new value does, and both solves equal fresh ones."""
+    from warpmic.stokes.multigrid import MultigridPreconditioner
+
+    grid = wm.Grid(cells=(16, 12), extent=(1.0, 1.0), device=device)
+    rho = lambda x, y: 1.0 + 0.1 * np.sin(np.pi * x) * np.sin(np.pi * y)  # noqa: E731
+    solver = wm.StokesSolver(grid, method="multigrid", rtol=1e-9)
+    solver.solve(2.0, density=rho)
+    refreshes = []
+    real = MultigridPreconditioner.refresh
+    monkeypatch.setattr(MultigridPreconditioner, "refresh", lambda self: (refreshes.append(1), real(self)))
+    again = solver.solve(2.0, density=lambda x, y: 2.0 * rho(x, y))
+    assert refreshes == []
+    other = solver.solve(5.0, density=rho)
+    assert refreshes == [1]
+    monkeypatch.undo()
+    for mine, viscosity, density in ((again, 2.0, lambda x, y: 2.0 * rho(x, y)), (other, 5.0, rho)):
+        fresh = wm.solve_stokes(grid, viscosity=viscosity, density=density, method="multigrid", rtol=1e-9)
+        for a, b in zip(mine.velocity.fields, fresh.velocity.fields):
+            np.testing.assert_array_equal(a.numpy(), b.numpy())

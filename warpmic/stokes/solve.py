@@ -155,8 +155,8 @@ class StokesSolver:
             self._x = self.system.zeros()
             self._r = self.system.zeros()
             return
-        self.system.update(viscosity, density=density, gravity=self.gravity, body_force=body_force)
-        if self.preconditioner is not None:
+        changed = self.system.update(viscosity, density=density, gravity=self.gravity, body_force=body_force)
+        if changed and self.preconditioner is not None:
             self.preconditioner.refresh()
 
     def _set_guess(self, guess) -> None:

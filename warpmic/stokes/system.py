@@ -263,6 +263,8 @@ class StokesSystem:
         self.dim = dim
         self.sides = parse_bc(dim, bc)
         self._eta_host = evaluate_viscosity(grid, viscosity)
+        number = isinstance(viscosity, (int, float, np.floating, np.integer)) and not isinstance(viscosity, bool)
+        self._uniform_viscosity = float(viscosity) if number else None
         if forces is None:
             forces = evaluate_force(grid, density, _default_gravity(dim, gravity), body_force)
         self._force_host = forces
@@ -290,21 +292,36 @@ class StokesSystem:
             self._force_host = [f.numpy().astype(np.float64) for f in self.force]
         return self._force_host
 
-    def update(self, viscosity, *, density=None, gravity=None, body_force=None) -> None:
-        """New viscosity and forcing on the same grid and boundary conditions, written in place.
+    def update(self, viscosity, *, density=None, gravity=None, body_force=None) -> bool:
+        """New viscosity and forcing on the same grid and boundary conditions, written in place;
+        returns whether the viscosity may have changed (False when it is the same number as the
+        last time it was set: a uniform-viscosity scene then needs no multigrid refresh).
 
-        Takes what the constructor takes. A mapping of GridFields on this grid (what the model's
-        marker scatter produces; floats allowed for uniform locations) is copied and checked on
-        the device, with one read of two counters for the checks; other forms are evaluated on the host as
-        in the constructor. The device arrays keep their addresses, so the operator, the
-        multigrid hierarchy built on this system (after its ``refresh()``) and any captured graph
-        that reads them stay valid.
+        Takes what the constructor takes. A number fills the arrays on the device; a mapping of
+        GridFields on this grid (what the model's marker scatter produces; floats allowed for
+        uniform locations) is copied and checked on the device, with one read of two counters for
+        the checks; other forms are evaluated on the host as in the constructor. The device arrays
+        keep their addresses, so the operator, the multigrid hierarchy built on this system (after
+        its ``refresh()``) and any captured graph that reads them stay valid.
         """
         grid, dim = self.grid, self.dim
         locs = viscosity_locations(dim)
         counts = wp.zeros(2, dtype=wp.int32, device=grid.device)  # bad viscosity, bad density entries
+        uniform = isinstance(viscosity, (int, float, np.floating, np.integer)) and not isinstance(viscosity, bool)
+        changed = not (uniform and getattr(self, "_uniform_viscosity", None) == float(viscosity))
+        if uniform:
+            if changed:
+                value = _positive_float(viscosity, "viscosity")
+                for at in locs:
+                    self.eta[at].fill_(value)
+                self._eta_host = None
+            self._uniform_viscosity = float(viscosity)
+        else:
+            self._uniform_viscosity = None
         device_viscosity = _on_device(grid, viscosity, locs)
-        if device_viscosity:
+        if uniform:
+            pass
+        elif device_viscosity:
             nonpositive = K.vector_kernels(grid.scalar)[6]
             for at in locs:
                 value = viscosity[at]
@@ -350,8 +367,9 @@ class StokesSystem:
                 _check_positive(self.eta[at].numpy(), f"viscosity at {at!r}")
         if bad_density:
             raise ValueError(f"density contains NaN or infinite values ({bad_density} entries)")
-        if hasattr(self, "_inv_diag"):
+        if changed and hasattr(self, "_inv_diag"):
             self._fill_inv_diag(self._inv_diag)
+        return changed
 
     # ------------------------------------------------------------------ layout
     def views(self, x: wp.array) -> list[wp.array]:
