@@ -5,14 +5,17 @@
 - :mod:`.assembly`: the same operator as a scipy.sparse matrix; :mod:`.direct`: spsolve reference;
 - :mod:`.pseudo_transient`: accelerated pseudo-transient iterations (Räss et al. 2022);
 - :mod:`.multigrid`: geometric multigrid on the velocity block inside right-preconditioned GMRES;
-- :mod:`.solve`: :func:`solve_stokes`, the one entry point.
+- :mod:`.solve`: :func:`solve_stokes`, the one entry point, and :class:`StokesSolver`, the same
+  solve kept across a time loop (coefficients updated on the device, the multigrid hierarchy
+  refreshed instead of rebuilt, a warm start from the last flow when that is the better guess).
 
 Which method (measured on the tests' and ``benchmarks/stokes.py``'s problems, float64):
 
-- ``"multigrid"`` (default): iteration counts flat for smooth viscosity (11-13 in 2D and 3D from
-  32² / 8³ up), growing slowly with stiff inclusions (2D sinking block at 1e6: 25 → 31 → 38 from
-  32² to 128²; 3D: 29 at 16³, 37 for a 1e6 sphere at 32³, a few hundred for a 1e6 block over a
-  hydrostatic background at 32³). Stiff 3D inclusions are its weak case (geometric interpolation
+- ``"multigrid"`` (default): iteration counts flat for smooth viscosity (13-14 in 2D and 3D from
+  32² / 8³ up to 512² / 32³), growing slowly with stiff inclusions (2D sinking block at 1e6:
+  21 → 25 → 29 → 32 → 35 from 32² to 512²; 3D: 25 at 16³, 30 at 32³; a 1e6 sphere 24 at 48³ on the
+  CPU, 49 at 128³ and 88 at 256³ on an H100 with the older [0.2, 1.15] smoothing interval; a few
+  hundred for a 1e6 block over a hydrostatic background at 32³). Stiff 3D inclusions are its weak case (geometric interpolation
   across the jump); ``inner_iterations=4`` with ``deflate=True`` trades V-cycles for fewer outer
   iterations there.
 - ``"pseudo_transient"``: cheap per iteration and fully on-device, 25-50 n_x iterations for smooth
