@@ -14,8 +14,8 @@ Which method (measured on the tests' and ``benchmarks/stokes.py``'s problems, fl
 - ``"multigrid"`` (default): iteration counts flat for smooth viscosity (13-14 in 2D and 3D from
   32² / 8³ up to 512² / 32³), growing slowly with stiff inclusions (2D sinking block at 1e6:
   21 → 25 → 29 → 32 → 35 from 32² to 512²; 3D: 25 at 16³, 30 at 32³; a 1e6 sphere 24 at 48³ on the
-  CPU, 49 at 128³ and 88 at 256³ on an H100 with the older [0.2, 1.15] smoothing interval; a few
-  hundred for a 1e6 block over a hydrostatic background at 32³). Stiff 3D inclusions are its weak case (geometric interpolation
+  CPU, 49 at 128³ and 88 at 256³ on an H100 with the older [0.2, 1.15] smoothing interval; and,
+  measured in session 1, a few hundred for a 1e6 block over a hydrostatic background at 32³). Stiff 3D inclusions are its weak case (geometric interpolation
   across the jump); ``inner_iterations=4`` with ``deflate=True`` trades V-cycles for fewer outer
   iterations there.
 - ``"pseudo_transient"``: cheap per iteration and fully on-device, 25-50 n_x iterations for smooth
