@@ -255,3 +255,18 @@ def test_uniform_viscosity_skips_the_refresh(device, monkeypatch):
         fresh = wm.solve_stokes(grid, viscosity=viscosity, density=density, method="multigrid", rtol=1e-9)
         for a, b in zip(mine.velocity.fields, fresh.velocity.fields):
             np.testing.assert_array_equal(a.numpy(), b.numpy())
+
+
+def test_replayed_cycle_equals_plain_launches(device):
+    """On the CPU the V-cycle is recorded once per refresh and replayed (on CUDA: a graph); the
+    solution is bitwise that of launching every kernel anew (use_cuda_graph=False)."""
+    grid = wm.Grid(cells=(24, 20), extent=(1.0, 1.0), device=device)
+    visc, rho = _sinking_block(2, 1e4)
+    replayed = wm.solve_stokes(grid, viscosity=visc, density=rho, method="multigrid", rtol=1e-9)
+    plain = wm.solve_stokes(grid, viscosity=visc, density=rho, method="multigrid", rtol=1e-9, use_cuda_graph=False)
+    assert replayed.iterations == plain.iterations
+    for a, b in zip([*replayed.velocity.fields, replayed.pressure], [*plain.velocity.fields, plain.pressure]):
+        if str(device) == "cpu":
+            np.testing.assert_array_equal(a.numpy(), b.numpy())
+        else:
+            np.testing.assert_allclose(a.numpy(), b.numpy(), rtol=0, atol=1e-9 * np.abs(b.numpy()).max())

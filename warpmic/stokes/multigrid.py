@@ -44,6 +44,7 @@ import warp as wp
 from .._kernels import multigrid_kernels as MK
 from .._kernels import stokes_kernels as K
 from ..grid import Grid, lattice
+from . import _tape as tape
 from .assembly import velocity_block
 from .system import StokesSystem, shear_location
 
@@ -240,8 +241,11 @@ class MultigridPreconditioner:
         self.output = system.zeros()
         self.workspace: dict[str, wp.array] = {}  # the outer Krylov solver's vectors, kept across solves
         self._graph = None
-        # the inner CG reads dot products on the host, so only the plain cycle is captured
+        # the inner CG reads dot products on the host, so only the plain cycle is captured (a CUDA
+        # graph on the GPU, a tape of recorded launches on the CPU)
         self._use_graph = use_cuda_graph and grid.device.is_cuda and self.inner_iterations <= 1
+        self._use_tape = use_cuda_graph and grid.device.is_cpu and self.inner_iterations <= 1
+        self._tape = None
         self.refresh()
 
     def refresh(self) -> None:
@@ -276,6 +280,7 @@ class MultigridPreconditioner:
             if modes is not None:
                 self._setup_deflation(modes)
         self._graph = None
+        self._tape = None  # the recorded launches carry this refresh's Chebyshev coefficients
 
     # ------------------------------------------------------------------ setup
     def _chebyshev_bounds(self, iterations: int) -> None:
@@ -324,10 +329,10 @@ class MultigridPreconditioner:
         _, _, _, small_solve, add_modes = MK.chebyshev_kernels(sc)
         m = df["c"].shape[0]
         for k in range(m):
-            wp.utils.array_inner(df["Z"][k], r, out=df["dots"][k])
-            wp.copy(df["c"], df["dots"][k], dest_offset=k, count=1)
-        wp.launch(small_solve, dim=m, inputs=[df["E_inv"], df["c"], df["y"]], device=dev)
-        wp.launch(add_modes, dim=x.shape[0], inputs=[df["Z"], df["y"], x], device=dev)
+            tape.run(lambda k=k: wp.utils.array_inner(df["Z"][k], r, out=df["dots"][k]))
+            tape.run(lambda k=k: wp.copy(df["c"], df["dots"][k], dest_offset=k, count=1))
+        tape.launch(small_solve, dim=m, inputs=[df["E_inv"], df["c"], df["y"]], device=dev)
+        tape.launch(add_modes, dim=x.shape[0], inputs=[df["Z"], df["y"], x], device=dev)
 
     def _velocity_solve(self) -> None:
         """levels[0].x ≈ A⁻¹ levels[0].b: one V-cycle, between two deflation corrections when the
@@ -337,19 +342,19 @@ class MultigridPreconditioner:
             self._vcycle(0)
             return
         df = self._deflation
-        wp.copy(df["b"], top.b)
-        df["x"].zero_()
+        tape.run(lambda: wp.copy(df["b"], top.b))
+        tape.run(df["x"].zero_)
         self._deflate(df["b"], df["x"])
         top.apply_A(df["x"], top.b, alpha=-1.0, y=df["b"], beta=1.0)
         self._vcycle(0)
         axpby = K.vector_kernels(self.system.grid.scalar)[1]
         sc = self.system.grid.scalar
         n = top.x.shape[0]
-        wp.launch(axpby, dim=n, inputs=[sc(1.0), top.x, sc(1.0), df["x"], df["x"]], device=top.x.device)
+        tape.launch(axpby, dim=n, inputs=[sc(1.0), top.x, sc(1.0), df["x"], df["x"]], device=top.x.device)
         top.apply_A(df["x"], top.r, alpha=-1.0, y=df["b"], beta=1.0)
         self._deflate(top.r, df["x"])
-        wp.copy(top.x, df["x"])
-        wp.copy(top.b, df["b"])
+        tape.run(lambda: wp.copy(top.x, df["x"]))
+        tape.run(lambda: wp.copy(top.b, df["b"]))
 
     # ------------------------------------------------------------------ cycle
     def _smooth(self, level: _Level, steps: int, zero_start: bool) -> None:
@@ -363,14 +368,14 @@ class MultigridPreconditioner:
         sigma = theta / delta
         rho = 1.0 / sigma
         if zero_start:
-            wp.copy(level.r, level.b)
+            tape.run(lambda: wp.copy(level.r, level.b))
         else:
             level.apply_A(level.x, level.r, alpha=-1.0, y=level.b, beta=1.0)
-        wp.launch(start, dim=n, inputs=[level.r, level.inv_diag, sc(1.0 / theta), level.d], device=dev)
+        tape.launch(start, dim=n, inputs=[level.r, level.inv_diag, sc(1.0 / theta), level.d], device=dev)
         for _ in range(steps):
             level.apply_A(level.d, level.r, alpha=-1.0, y=level.r, beta=1.0)  # r of x + d
             rho_new = 1.0 / (2.0 * sigma - rho)
-            wp.launch(step, dim=n, inputs=[level.x, level.d, level.r, level.inv_diag, sc(rho_new * rho), sc(2.0 * rho_new / delta)], device=dev)
+            tape.launch(step, dim=n, inputs=[level.x, level.d, level.r, level.inv_diag, sc(rho_new * rho), sc(2.0 * rho_new / delta)], device=dev)
             rho = rho_new
 
     def _vcycle(self, index: int, zero_start: bool = True) -> None:
@@ -379,10 +384,10 @@ class MultigridPreconditioner:
         grid = level.system.grid
         sc = grid.scalar
         if level.dense is not None and index == len(self.levels) - 1:
-            wp.launch(MK.chebyshev_kernels(sc)[2], dim=level.system.velocity_size, inputs=[level.dense, level.b, level.x], device=grid.device)
+            tape.launch(MK.chebyshev_kernels(sc)[2], dim=level.system.velocity_size, inputs=[level.dense, level.b, level.x], device=grid.device)
             return
         if zero_start:
-            level.x.zero_()
+            tape.run(level.x.zero_)
         if index == len(self.levels) - 1:
             self._smooth(level, 8 * self.smoothing_steps, zero_start)
             return
@@ -390,7 +395,7 @@ class MultigridPreconditioner:
         self._smooth(level, steps, zero_start)
         level.apply_A(level.x, level.r, alpha=-1.0, y=level.b, beta=1.0)
         coarse = self.levels[index + 1]
-        coarse.b.zero_()
+        tape.run(coarse.b.zero_)
         dim = grid.dim
         prolong, restrict = MK.transfer_kernels(dim, sc)
         fine_r = level.system._velocity_views(level.r)
@@ -403,7 +408,7 @@ class MultigridPreconditioner:
             at = _COMPONENTS[d]
             origin = grid.vec(*(o + f * h for o, f, h in zip(grid.origin, grid.offset(at), grid.spacing)))
             h = grid.vec(*grid.spacing)
-            wp.launch(restrict, dim=level.system.shapes[d], device=grid.device,
+            tape.launch(restrict, dim=level.system.shapes[d], device=grid.device,
                       inputs=[fine_r[d], origin, h, d, level.system.cells_v, sc(scale), coarse.lattices[d], coarse.system.cells_v, coarse_b[d]])
         self._vcycle(index + 1)
         for _ in range(self.cycle_index - 1):  # W-cycle: more coarse cycles from the current correction
@@ -412,7 +417,7 @@ class MultigridPreconditioner:
             at = _COMPONENTS[d]
             origin = grid.vec(*(o + f * h for o, f, h in zip(grid.origin, grid.offset(at), grid.spacing)))
             h = grid.vec(*grid.spacing)
-            wp.launch(prolong, dim=level.system.shapes[d], device=grid.device,
+            tape.launch(prolong, dim=level.system.shapes[d], device=grid.device,
                       inputs=[coarse_x[d], coarse.lattices[d], coarse.system.cells_v, fine_x[d], origin, h, d, level.system.cells_v])
         self._smooth(level, steps, False)
 
@@ -424,13 +429,14 @@ class MultigridPreconditioner:
         nv = system.velocity_size
         p_in = self.input[nv:]
         p_out = self.output[nv:]
-        wp.launch(K.vector_kernels(sc)[3], dim=p_in.shape[0], inputs=[p_in, self.schur_inv.flatten(), p_out],
+        tape.launch(K.vector_kernels(sc)[3], dim=p_in.shape[0], inputs=[p_in, self.schur_inv.flatten(), p_out],
                   device=system.grid.device)
         # b = r_u − G p̂: the momentum rows of F_0 at zero velocity are −G p̂
         system._launch(self._zero_velocity(), 0.0, 1.0, self.input[:nv], 1.0, top.b, velocity_only=True, pressure=system.views(self.output)[dim])
         if self.inner_iterations <= 1:
             self._velocity_solve()
-            wp.copy(self.output[:nv], top.x)
+            out_v = self.output[:nv]
+            tape.run(lambda: wp.copy(out_v, top.x))
         else:
             self._inner_cg(self.output[:nv])
 
@@ -478,7 +484,16 @@ class MultigridPreconditioner:
     def apply(self, src: wp.array, dst: wp.array) -> None:
         """dst = P⁻¹ src."""
         wp.copy(self.input, src)
-        if self._use_graph:
+        if self._use_tape:  # CPU: replay the recorded launches (module doc of ._tape)
+            if self._tape is None:
+                commands = []
+                with tape.recording(commands):
+                    self._apply_fixed()
+                self._tape = commands
+            else:
+                for command in self._tape:
+                    command()
+        elif self._use_graph:
             if self._graph is None:
                 self._apply_fixed()  # load modules outside the capture
                 try:

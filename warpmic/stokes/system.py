@@ -35,6 +35,7 @@ import numpy as np
 import warp as wp
 
 from .._kernels import stokes_kernels as K
+from . import _tape as tape
 from ..grid import Grid, GridField
 from ..velocity import SIDES
 
@@ -469,7 +470,7 @@ class StokesSystem:
         p = xs[dim] if not velocity_only else (pressure if pressure is not None else self._zero_p())
         for d in range(dim):
             a, b = K.tangential_axes(dim, d)
-            wp.launch(
+            tape.launch(
                 K.momentum_kernel(dim, sc, d),
                 dim=self.shapes[d],
                 inputs=[
@@ -482,7 +483,7 @@ class StokesSystem:
             )
         if velocity_only:
             return
-        wp.launch(
+        tape.launch(
             K.continuity_kernel(dim, sc),
             dim=self.shapes[dim],
             inputs=[
