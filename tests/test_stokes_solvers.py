@@ -151,22 +151,35 @@ def _fields(grid, viscosity, density):
     return eta, rho
 
 
+def _coarsen_on_host(fine, coarse, eta, mean):
+    """The reference: separable tent weights max(0, 1 − |x_f − x_c| / H) applied axis by axis in numpy."""
+    out = {}
+    for at, values in eta.items():
+        v = np.log(values) if mean == "geometric" else values
+        w = np.ones_like(values)
+        for axis in range(fine.dim):
+            xf, xc = fine.coordinates(at)[axis], coarse.coordinates(at)[axis]
+            W = np.maximum(0.0, 1.0 - np.abs(xc[:, None] - xf[None, :]) / coarse.spacing[axis])
+            v = np.moveaxis(np.tensordot(W, np.moveaxis(v, axis, 0), axes=1), 0, axis)
+            w = np.moveaxis(np.tensordot(W, np.moveaxis(w, axis, 0), axes=1), 0, axis)
+        out[at] = np.exp(v / w) if mean == "geometric" else v / w
+    return out
+
+
 @pytest.mark.parametrize("dim", [2, 3])
 @pytest.mark.parametrize("mean", ["arithmetic", "geometric"])
 def test_device_coarsening_equals_host_coarsening(dim, mean):
-    from warpmic.stokes.multigrid import coarsen_viscosity, coarsen_viscosity_device
-    from warpmic.stokes.system import StokesSystem
+    from warpmic.stokes.multigrid import coarsen_viscosity
+    from warpmic.stokes.system import StokesSystem, viscosity_locations
 
     cells = (13, 10, 7)[:dim]  # odd and even counts: the coarse spacing is not exactly twice the fine
     fine = wm.Grid(cells=cells, extent=(1.3, 1.0, 0.7)[:dim], origin=(0.2, -0.1, 0.0)[:dim], device="cpu")
     coarse = wm.Grid(cells=tuple((n + 1) // 2 for n in cells), extent=fine.extent, origin=fine.origin, device="cpu")
     rng = np.random.default_rng(dim)
-    from warpmic.stokes.system import viscosity_locations
-
     eta = {at: np.exp(3.0 * rng.standard_normal(fine.shape(at))) for at in viscosity_locations(dim)}
     fs, cs = StokesSystem(fine, eta), StokesSystem(coarse, 1.0)
-    coarsen_viscosity_device(fs, cs, mean=mean)
-    expected = coarsen_viscosity(fine, coarse, eta, mean=mean)
+    coarsen_viscosity(fs, cs, mean=mean)
+    expected = _coarsen_on_host(fine, coarse, eta, mean)
     for at in eta:
         np.testing.assert_allclose(cs.eta[at].numpy(), expected[at], rtol=1e-12)
 

@@ -141,21 +141,12 @@ def chebyshev_kernels(scalar: type):
 
     @wp.kernel(module="unique")
     def dense_matvec(m: wp.array2d(dtype=scalar), x: array, out: array):
-        """out = M x (the coarsest level's exact inverse)."""
+        """out = M x: the coarsest level's exact inverse, and E⁻¹ c for the few rigid-body modes."""
         i = wp.tid()
         s = scalar(0.0)
         for j in range(x.shape[0]):
             s += m[i, j] * x[j]
         out[i] = s
-
-    @wp.kernel(module="unique")
-    def small_solve(e_inv: wp.array2d(dtype=scalar), c: array, y: array):
-        """y = E⁻¹ c for the few rigid-body modes (one thread per mode)."""
-        i = wp.tid()
-        s = scalar(0.0)
-        for j in range(c.shape[0]):
-            s += e_inv[i, j] * c[j]
-        y[i] = s
 
     @wp.kernel(module="unique")
     def add_modes(z: wp.array2d(dtype=scalar), y: array, x: array):
@@ -166,7 +157,7 @@ def chebyshev_kernels(scalar: type):
             s += y[k] * z[k, i]
         x[i] = x[i] + s
 
-    return start, step, dense_matvec, small_solve, add_modes
+    return start, step, dense_matvec, add_modes
 
 
 @functools.cache
@@ -269,7 +260,7 @@ def transfer_kernels(dim: int, scalar: type):
 @functools.cache
 def coarsen_kernel(dim: int, scalar: type):
     """Coarse viscosity at one location: the tent-weighted mean of the fine values
-    (:func:`warpmic.stokes.multigrid.coarsen_viscosity`, on the device).
+    (what :func:`warpmic.stokes.multigrid.coarsen_viscosity` launches).
 
     Along each axis the weight of fine node i at coarse node c is max(0, 1 − |x_i − x_c| / H)
     (H the coarse spacing); the weights multiply across axes and the mean divides by their sum.

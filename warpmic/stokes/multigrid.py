@@ -53,34 +53,14 @@ __all__ = ["MultigridPreconditioner", "solve_multigrid", "fgmres"]
 _COMPONENTS = ("vx", "vy", "vz")
 
 
-def _tent_matrix(fine: np.ndarray, coarse: np.ndarray, h_coarse: float) -> np.ndarray:
-    """1D weights max(0, 1 − |x_f − x_c| / h_c), rows = coarse nodes."""
-    return np.maximum(0.0, 1.0 - np.abs(coarse[:, None] - fine[None, :]) / h_coarse)
-
-
-def coarsen_viscosity(fine: Grid, coarse: Grid, eta: dict[str, np.ndarray], *, mean: str = "arithmetic") -> dict[str, np.ndarray]:
-    """Viscosity at each location of the coarse grid: the tent-weighted mean of the fine values there.
+def coarsen_viscosity(fine: StokesSystem, coarse: StokesSystem, *, mean: str = "arithmetic") -> None:
+    """Viscosity at each location of the coarse grid, written into ``coarse.eta`` on the device:
+    the tent-weighted mean of the fine values there (:func:`~warpmic._kernels.multigrid_kernels.coarsen_kernel`).
 
     ``"arithmetic"`` (default) keeps a stiff inclusion stiff on the coarse levels, which measured
     best for stiff blocks and SolCx at 1e6 contrast (fewer outer iterations by 2-6x than the
     geometric mean); ``"geometric"`` averages log η.
     """
-    if mean not in ("arithmetic", "geometric"):
-        raise ValueError(f"viscosity mean must be 'arithmetic' or 'geometric', got {mean!r}")
-    out = {}
-    for at, values in eta.items():
-        v = np.log(values) if mean == "geometric" else values
-        w = np.ones_like(values)
-        for axis in range(fine.dim):
-            W = _tent_matrix(fine.coordinates(at)[axis], coarse.coordinates(at)[axis], coarse.spacing[axis])
-            v = np.moveaxis(np.tensordot(W, np.moveaxis(v, axis, 0), axes=1), 0, axis)
-            w = np.moveaxis(np.tensordot(W, np.moveaxis(w, axis, 0), axes=1), 0, axis)
-        out[at] = np.exp(v / w) if mean == "geometric" else v / w
-    return out
-
-
-def coarsen_viscosity_device(fine: StokesSystem, coarse: StokesSystem, *, mean: str = "arithmetic") -> None:
-    """:func:`coarsen_viscosity` on the device: writes ``coarse.eta`` in place from ``fine.eta``."""
     if mean not in ("arithmetic", "geometric"):
         raise ValueError(f"viscosity mean must be 'arithmetic' or 'geometric', got {mean!r}")
     fg, cg = fine.grid, coarse.grid
@@ -259,7 +239,7 @@ class MultigridPreconditioner:
         """
         system, grid = self.system, self.system.grid
         for fine, coarse in zip(self.levels[:-1], self.levels[1:]):
-            coarsen_viscosity_device(fine.system, coarse.system, mean=self.viscosity_mean)
+            coarsen_viscosity(fine.system, coarse.system, mean=self.viscosity_mean)
             coarse.system._fill_inv_diag(coarse.inv_diag)
         coarsest = self.levels[-1]
         if coarsest.system.velocity_size <= 4 * self.coarsest_size:
@@ -326,12 +306,12 @@ class MultigridPreconditioner:
         """x += Z E⁻¹ Zᵀ r (device only: capturable)."""
         df = self._deflation
         sc, dev = self.system.grid.scalar, self.system.grid.device
-        _, _, _, small_solve, add_modes = MK.chebyshev_kernels(sc)
+        _, _, dense_matvec, add_modes = MK.chebyshev_kernels(sc)
         m = df["c"].shape[0]
         for k in range(m):
             tape.run(lambda k=k: wp.utils.array_inner(df["Z"][k], r, out=df["dots"][k]))
             tape.run(lambda k=k: wp.copy(df["c"], df["dots"][k], dest_offset=k, count=1))
-        tape.launch(small_solve, dim=m, inputs=[df["E_inv"], df["c"], df["y"]], device=dev)
+        tape.launch(dense_matvec, dim=m, inputs=[df["E_inv"], df["c"], df["y"]], device=dev)  # y = E⁻¹ c
         tape.launch(add_modes, dim=x.shape[0], inputs=[df["Z"], df["y"], x], device=dev)
 
     def _velocity_solve(self) -> None:
