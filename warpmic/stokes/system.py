@@ -150,10 +150,18 @@ def _field_at(grid: Grid, value, at: str, what: str) -> np.ndarray:
     return out.copy()
 
 
-def _default_gravity(dim: int, gravity):
-    if gravity is not None:
-        return gravity
-    return (0.0, -1.0) if dim == 2 else (0.0, 0.0, -1.0)
+def _gravity_vector(dim: int, gravity) -> np.ndarray:
+    """``gravity`` [m/s²] checked, as float64; None: (0, −1) in 2D, (0, 0, −1) in 3D."""
+    if gravity is None:
+        gravity = (0.0, -1.0) if dim == 2 else (0.0, 0.0, -1.0)
+    g = np.asarray(gravity, dtype=np.float64)
+    if g.shape != (dim,) or not np.all(np.isfinite(g)):
+        raise ValueError(f"gravity must be {dim} finite numbers, got {gravity!r}")
+    return g
+
+
+def _is_number(value) -> bool:
+    return isinstance(value, (int, float, np.floating, np.integer)) and not isinstance(value, bool)
 
 
 def _on_device(grid: Grid, value, locations, *, floats_any: bool = False) -> bool:
@@ -168,7 +176,7 @@ def _on_device(grid: Grid, value, locations, *, floats_any: bool = False) -> boo
             if v.at != at or v.grid.device != grid.device or v.data.dtype != grid.scalar or v.data.shape != grid.shape(at):
                 return False
             fields += 1
-        elif not isinstance(v, (int, float, np.floating, np.integer)):
+        elif not _is_number(v):
             return False
     return fields > 0 or floats_any
 
@@ -213,9 +221,7 @@ def evaluate_force(grid: Grid, density, gravity, body_force) -> list[np.ndarray]
     NaN and infinite values are rejected.
     """
     dim = grid.dim
-    g = np.asarray(gravity, dtype=np.float64)
-    if g.shape != (dim,) or not np.all(np.isfinite(g)):
-        raise ValueError(f"gravity must be {dim} finite numbers, got {gravity!r}")
+    g = _gravity_vector(dim, gravity)
     forces = []
     for d in range(dim):
         at = _COMPONENTS[d]
@@ -264,10 +270,9 @@ class StokesSystem:
         self.dim = dim
         self.sides = parse_bc(dim, bc)
         self._eta_host = evaluate_viscosity(grid, viscosity)
-        number = isinstance(viscosity, (int, float, np.floating, np.integer)) and not isinstance(viscosity, bool)
-        self._uniform_viscosity = float(viscosity) if number else None
+        self._uniform_viscosity = float(viscosity) if _is_number(viscosity) else None
         if forces is None:
-            forces = evaluate_force(grid, density, _default_gravity(dim, gravity), body_force)
+            forces = evaluate_force(grid, density, gravity, body_force)
         self._force_host = forces
         self._views: dict[tuple[int, bool], tuple[wp.array, list[wp.array]]] = {}
         self.shapes = [grid.shape(at) for at in _COMPONENTS[:dim]] + [grid.shape("centers")]
@@ -308,21 +313,18 @@ class StokesSystem:
         grid, dim = self.grid, self.dim
         locs = viscosity_locations(dim)
         counts = wp.zeros(2, dtype=wp.int32, device=grid.device)  # bad viscosity, bad density entries
-        uniform = isinstance(viscosity, (int, float, np.floating, np.integer)) and not isinstance(viscosity, bool)
-        changed = not (uniform and getattr(self, "_uniform_viscosity", None) == float(viscosity))
+        uniform = _is_number(viscosity)
+        changed = not (uniform and self._uniform_viscosity == float(viscosity))
+        if changed:
+            self._uniform_viscosity = None  # the arrays no longer hold one known number
         if uniform:
             if changed:
                 value = _positive_float(viscosity, "viscosity")
                 for at in locs:
                     self.eta[at].fill_(value)
                 self._eta_host = None
-            self._uniform_viscosity = float(viscosity)
-        else:
-            self._uniform_viscosity = None
-        device_viscosity = _on_device(grid, viscosity, locs)
-        if uniform:
-            pass
-        elif device_viscosity:
+                self._uniform_viscosity = value
+        elif _on_device(grid, viscosity, locs):
             nonpositive = K.vector_kernels(grid.scalar)[6]
             for at in locs:
                 value = viscosity[at]
@@ -337,11 +339,8 @@ class StokesSystem:
             for at, v in eta.items():
                 self.eta[at].assign(np.ascontiguousarray(v, dtype=grid.dtype))
             self._eta_host = eta
-        g = _default_gravity(dim, gravity)
+        g = _gravity_vector(dim, gravity)
         if body_force is None and _on_device(grid, density, _COMPONENTS[:dim], floats_any=True):
-            g = np.asarray(g, dtype=np.float64)
-            if g.shape != (dim,) or not np.all(np.isfinite(g)):
-                raise ValueError(f"gravity must be {dim} finite numbers, got {gravity!r}")
             sc = grid.scalar
             axpby, _, _, nonfinite = K.vector_kernels(sc)[1:5]
             for d, at in enumerate(_COMPONENTS[:dim]):
