@@ -181,7 +181,7 @@ def _restart(args) -> int:
         options["output_dir"] = args.out
     if args.checkpoint_every is not None:
         options["checkpoint_every"] = args.checkpoint_every
-    sim = Simulation.restart(saved.path, device=args.device, **options)
+    sim = Simulation.restart(saved, device=args.device, **options)  # read once: a checkpoint holds every marker
     sim.run()
     model = sim.model
     print(f"restarted from {saved.path} (step {saved.iteration}): now step {model.iteration}, t = {model.time:.6g}, "

@@ -371,10 +371,11 @@ class Simulation:
         }, arrays
 
     @classmethod
-    def restart(cls, path: str | os.PathLike, *, model: Model | None = None, device: str | None = None,
+    def restart(cls, path: str | os.PathLike | _checkpoint.Checkpoint, *, model: Model | None = None, device: str | None = None,
                 callbacks: Sequence[Callable | tuple[Callable, int]] = (), **options) -> "Simulation":
         """A simulation continuing from the checkpoint at ``path`` (a file, or a folder: its newest
-        ``checkpoint_NNNNNN.npz``), with the options it was saved with, updated by ``options``
+        ``checkpoint_NNNNNN.npz``; or one already read by :func:`warpmic.checkpoint.load`), with the
+        options it was saved with, updated by ``options``
         (e.g. a later ``stop_time``; ``output_dir`` elsewhere).
 
         ``model``: a model built as the scene script builds it, put in the saved state — needed when
@@ -382,7 +383,7 @@ class Simulation:
         ``device`` (default: the one it was saved from). ``callbacks`` are not saved: pass them again.
         Raises :class:`~warpmic.CheckpointError` for a missing, corrupt or mismatched checkpoint.
         """
-        saved = _checkpoint.load(path)
+        saved = path if isinstance(path, _checkpoint.Checkpoint) else _checkpoint.load(path)
         state = saved.meta.get("simulation")
         if state is None:
             raise CheckpointError(f"checkpoint {str(saved.path)!r} holds a model only (no simulation state); "
