@@ -235,25 +235,23 @@ def gpu_figures(device, dtype, sizes: list[int], pt_seconds: float) -> dict:
             x = system.initial_guess()
             pt = PseudoTransient(system, x)
             inner = 100
+            def throughput(kernel: str, label: str, seconds: float, arrays_eff: int, arrays_all: int) -> None:
+                a_eff, a_all = arrays_eff * cells * itemsize, arrays_all * cells * itemsize
+                row = dict(n=n, kernel=kernel, seconds=seconds, A_eff_GB=a_eff / 1e9, T_eff_GBs=a_eff / seconds / 1e9,
+                           T_all_GBs=a_all / seconds / 1e9)
+                out["kernels"].append(row)
+                copy = out["copy_bandwidth_GBs"]
+                print(f"{n}^3 {label}: {seconds * 1e3:.3f} ms, T_eff {row['T_eff_GBs']:.0f} GB/s "
+                      f"({100 * row['T_eff_GBs'] / copy:.0f}% of copy), all arrays "
+                      f"{row['T_all_GBs']:.0f} GB/s ({100 * row['T_all_GBs'] / copy:.0f}%)", flush=True)
+
             t_it = _time(_captured(lambda: pt.iterate(inner), device), device) / inner
-            a_eff, a_all = 2 * 4 * cells * itemsize, 34 * cells * itemsize
-            row = dict(n=n, kernel="pt_iteration", seconds=t_it, A_eff_GB=a_eff / 1e9, T_eff_GBs=a_eff / t_it / 1e9,
-                       T_all_GBs=a_all / t_it / 1e9)
-            out["kernels"].append(row)
-            print(f"{n}^3 PT iteration: {t_it * 1e3:.3f} ms, T_eff {row['T_eff_GBs']:.0f} GB/s "
-                  f"({100 * row['T_eff_GBs'] / out['copy_bandwidth_GBs']:.0f}% of copy), all arrays "
-                  f"{row['T_all_GBs']:.0f} GB/s ({100 * row['T_all_GBs'] / out['copy_bandwidth_GBs']:.0f}%)", flush=True)
+            throughput("pt_iteration", "PT iteration", t_it, 2 * 4, 34)  # v and P read and written; all arrays
             del pt
             mg = MultigridPreconditioner(system, use_cuda_graph=False)
             top = mg.levels[0]
             t_sm = _time(_captured(lambda: mg._smooth(top, 10, False), device), device) / 10
-            a_eff, a_all = 2 * 3 * cells * itemsize, 28 * cells * itemsize
-            row = dict(n=n, kernel="mg_chebyshev_step", seconds=t_sm, A_eff_GB=a_eff / 1e9, T_eff_GBs=a_eff / t_sm / 1e9,
-                       T_all_GBs=a_all / t_sm / 1e9)
-            out["kernels"].append(row)
-            print(f"{n}^3 MG smoother step: {t_sm * 1e3:.3f} ms, T_eff {row['T_eff_GBs']:.0f} GB/s "
-                  f"({100 * row['T_eff_GBs'] / out['copy_bandwidth_GBs']:.0f}% of copy), all arrays "
-                  f"{row['T_all_GBs']:.0f} GB/s ({100 * row['T_all_GBs'] / out['copy_bandwidth_GBs']:.0f}%)", flush=True)
+            throughput("mg_chebyshev_step", "MG smoother step", t_sm, 2 * 3, 28)
             t_v = _time(_captured(mg._apply_fixed, device), device)
             out["kernels"].append(dict(n=n, kernel="mg_preconditioner_apply", seconds=t_v, levels=len(mg.levels)))
             print(f"{n}^3 V-cycle (+ Schur scaling): {t_v * 1e3:.2f} ms, {len(mg.levels)} levels", flush=True)
