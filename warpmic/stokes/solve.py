@@ -193,8 +193,8 @@ class StokesSolver:
         r0 = system.norm(r)
         self._set_guess(guess)
         x = self._x
-        warm = guess is not None
-        if warm and r0 > 0.0:
+        warm = guess is not None and r0 > 0.0  # r0 = 0: the boundary values are the solution (below)
+        if warm:
             # a guess is kept only when it is closer than the boundary values: after a stiff body
             # moved, the last flow strains cells that are now stiff, and its residual can exceed
             # r0 by 1e5 (1e6 contrast), which helps no iteration
