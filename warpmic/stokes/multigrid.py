@@ -523,8 +523,7 @@ def fgmres(apply_K, apply_M, b: wp.array, x: wp.array, *, atol: float, restart: 
     V = buffer("V", (restart + 1, n))  # the basis, one row per vector
     Z = buffer("Z", (restart if flexible else 1, n))
     w = buffer("w", n)
-    coeffs = buffer("coeffs", restart + 3)  # h, ‖w‖² before, ‖w‖² after
-    again = buffer("again", restart + 3)
+    sums = buffer("sums", restart + 2)  # h, ‖w‖² before, ‖w‖² after (read back after each pass)
 
     def orthogonalise(count: int) -> tuple[np.ndarray, float]:
         """w ⟂ V[:count] by classical Gram-Schmidt (one read of V and w for all dot products,
@@ -532,12 +531,12 @@ def fgmres(apply_K, apply_M, b: wp.array, x: wp.array, *, atol: float, restart: 
         (Daniel et al. 1976: the second pass restores orthogonality to rounding). Returns the
         coefficients and ‖w‖ after; one host read per pass."""
         h = np.zeros(count)
-        for buffer in (coeffs, again):
-            buffer.zero_()
-            wp.launch_tiled(dots, dim=[blocks], inputs=[V, w, count, buffer], block_dim=MK.GS_TILE, device=dev)
-            wp.launch(subtract, dim=n, inputs=[V, buffer, count, w], device=dev)
-            wp.utils.array_inner(w, w, out=buffer[count + 1: count + 2])
-            values = buffer.numpy().astype(np.float64)
+        for _ in range(2):
+            sums.zero_()
+            wp.launch_tiled(dots, dim=[blocks], inputs=[V, w, count, sums], block_dim=MK.GS_TILE, device=dev)
+            wp.launch(subtract, dim=n, inputs=[V, sums, count, w], device=dev)
+            wp.utils.array_inner(w, w, out=sums[count + 1: count + 2])
+            values = sums.numpy().astype(np.float64)
             h += values[:count]
             before, after = values[count], values[count + 1]
             if not (after < 0.5 * before):
@@ -546,7 +545,7 @@ def fgmres(apply_K, apply_M, b: wp.array, x: wp.array, *, atol: float, restart: 
 
     def combine(rows: wp.array, y: np.ndarray, out: wp.array) -> None:
         """out += Σ_i y_i rows[i] (one kernel; subtract with −y)."""
-        neg = wp.array((-np.asarray(y)).astype(_numpy_dtype(sc)), dtype=sc, device=dev)
+        neg = wp.array((-np.asarray(y)).astype(wp.dtype_to_numpy(sc)), dtype=sc, device=dev)
         wp.launch(subtract, dim=n, inputs=[rows, neg, len(y), out], device=dev)
 
     x.zero_()
@@ -613,10 +612,6 @@ def fgmres(apply_K, apply_M, b: wp.array, x: wp.array, *, atol: float, restart: 
         # (GMRES plateaus before stiff-inclusion modes are resolved)
         early_restarts = floor is not None and not (k < restart and res > atol and total < max_iterations and early_restarts)
     return total
-
-
-def _numpy_dtype(scalar) -> type:
-    return np.float64 if scalar == wp.float64 else np.float32
 
 
 def default_restart(size: int, itemsize: int, *, flexible: bool = False, budget_bytes: float = 24.0e9) -> int:
