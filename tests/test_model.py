@@ -297,3 +297,20 @@ def test_one_stokes_solver_serves_every_step(device):
     assert warm.iterations < cold.iterations
     for a, b in zip(warm.velocity.fields, cold.velocity.fields):
         np.testing.assert_allclose(a.numpy(), b.numpy(), rtol=0, atol=1e-6 * np.abs(b.numpy()).max())
+
+
+def test_changed_stokes_options_take_effect(device):
+    """A script that switches the solver mid-run (benchmarks/stability.py does) gets the new one:
+    the kept StokesSolver is rebuilt when the model's Stokes options change."""
+    model = block_scene(device, cells=12, stokes={"method": "multigrid", "rtol": 1e-8})
+    model.step()
+    first = model._stokes_solver
+    model.step()
+    assert model._stokes_solver is first and model.stokes_solution.method == "multigrid"
+    model.stokes_options = {"method": "direct"}
+    model.step()
+    assert model._stokes_solver is not first and model.stokes_solution.method == "direct"
+    model.stokes_options["method"] = "pseudo_transient"  # in place, too
+    model.stokes_options["max_iterations"] = 200_000
+    model.step()
+    assert model.stokes_solution.method == "pseudo_transient"

@@ -261,8 +261,10 @@ class Model:
         density = self.materials[0].density if self.uniform_density else self._density_fields
         options = dict(self.stokes_options)
         warm_start = bool(options.pop("warm_start", True))
-        if self._stokes_solver is None:
+        if self._stokes_solver is None or options != self._stokes_solver_options:
+            # built once, and again only when the options change (a script may switch the method mid-run)
             self._stokes_solver = _stokes.StokesSolver(self.grid, gravity=self.gravity, bc=self.bc, **options)
+            self._stokes_solver_options = options
         # warm start from the last step's flow (also after a restart: velocity and pressure are checkpointed)
         guess = (self.velocity, self.pressure) if warm_start and self.pressure is not None else None
         try:
