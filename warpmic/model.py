@@ -16,6 +16,7 @@ its coefficients on the host (see :mod:`warpmic.stokes.system`) and checks conve
 
 from __future__ import annotations
 
+import copy
 import inspect
 from time import perf_counter
 from collections import Counter
@@ -261,10 +262,12 @@ class Model:
         density = self.materials[0].density if self.uniform_density else self._density_fields
         options = dict(self.stokes_options)
         warm_start = bool(options.pop("warm_start", True))
-        if self._stokes_solver is None or options != self._stokes_solver_options:
-            # built once, and again only when the options change (a script may switch the method mid-run)
+        settings = (options, self.gravity, self.bc)
+        if self._stokes_solver is None or settings != self._stokes_solver_settings:
+            # built once, and again only when what it was built with changes (a script may switch the
+            # method, the boundary conditions or gravity mid-run)
             self._stokes_solver = _stokes.StokesSolver(self.grid, gravity=self.gravity, bc=self.bc, **options)
-            self._stokes_solver_options = options
+            self._stokes_solver_settings = (options, self.gravity, copy.deepcopy(self.bc))
         # warm start from the last step's flow (also after a restart: velocity and pressure are checkpointed)
         guess = (self.velocity, self.pressure) if warm_start and self.pressure is not None else None
         try:
