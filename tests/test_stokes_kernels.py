@@ -199,3 +199,29 @@ def test_pseudo_transient_parameters_against_host_formulas(device, cells):
     for pair in pt.pairs:
         assert pt.G_s[pair].shape == grid.shape(shear_location(dim, *pair))
         np.testing.assert_allclose(pt.G_s[pair].numpy(), to_nodes(G_c, list(pair)), rtol=1e-12)
+
+
+def _nvrtc_available() -> bool:
+    import warp as wp
+
+    return wp.is_cuda_available() or bool(getattr(wp._src.context.runtime, "nvrtc_supported_archs", None))
+
+
+@pytest.mark.skipif(not _nvrtc_available(), reason="needs Warp's NVRTC")
+def test_stencil_kernels_keep_their_vectors_in_registers(tmp_path):
+    """Compiled for CUDA (NVRTC, no GPU needed), the kernels that index vectors by an axis number
+    known at run time must not spill those vectors to local memory: ``m[axis]`` did, 696 local
+    stores in the 3D momentum kernel, and the operator then ran at a few percent of the bandwidth."""
+    import warp as wp
+    from warpmic._kernels import multigrid_kernels as MK
+    from warpmic._kernels import pseudo_transient_kernels as PK
+    from warpmic._kernels import stokes_kernels as K
+
+    kernels = {"momentum3 (v_x)": K.momentum_kernel(3, wp.float64, 0), "momentum2 (v_y)": K.momentum_kernel(2, wp.float64, 1),
+               "pseudo-transient shear3": PK.shear_kernel(3, wp.float64, 0, 2), "prolong3": MK.transfer_kernels(3, wp.float64)[0],
+               "restrict3": MK.transfer_kernels(3, wp.float64)[1]}
+    for name, kernel in kernels.items():
+        (path,) = wp.compile_aot_module(kernel.module, arch=90, use_ptx=True, module_dir=tmp_path / name.split()[0])
+        ptx = path.read_text()
+        assert ".entry" in ptx and "ld.global" in ptx, name
+        assert ptx.count("st.local") == 0 and ptx.count("ld.local") == 0, f"{name} uses local memory"

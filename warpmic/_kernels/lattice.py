@@ -80,3 +80,48 @@ def axis_funcs(scalar: type):
         return i, wp.max(one - wp.abs(s - scalar(i)), zero)
 
     return sample_weights, scatter_weights, nearest_weight
+
+
+@functools.cache
+def component_funcs(dim: int, scalar: type):
+    """One component of an index or coordinate vector picked by an axis number known only at run time.
+
+    ``m[axis]`` with a run-time ``axis`` puts the whole vector in local memory on CUDA (the 3D
+    momentum kernel made 696 local stores, counted in its PTX); these read and write through
+    static indices only, so the vector stays in registers: ``get(m, axis)``, ``put(m, axis, value)``
+    (a copy of m with one entry replaced) and ``getf(v, axis)`` for a float vector.
+    """
+    vec, veci, _, _, _ = types(dim, scalar)
+
+    @wp.func
+    def get(m: veci, axis: int) -> int:
+        if wp.static(dim == 3):
+            if axis == 2:
+                return m[2]
+        if axis == 1:
+            return m[1]
+        return m[0]
+
+    @wp.func
+    def put(m: veci, axis: int, value: int) -> veci:
+        if wp.static(dim == 2):
+            if axis == 0:
+                return veci(value, m[1])
+            return veci(m[0], value)
+        else:
+            if axis == 0:
+                return veci(value, m[1], m[2])
+            if axis == 1:
+                return veci(m[0], value, m[2])
+            return veci(m[0], m[1], value)
+
+    @wp.func
+    def getf(v: vec, axis: int) -> scalar:
+        if wp.static(dim == 3):
+            if axis == 2:
+                return v[2]
+        if axis == 1:
+            return v[1]
+        return v[0]
+
+    return get, put, getf

@@ -21,7 +21,7 @@ import functools
 import warp as wp
 
 from .interpolation_kernels import index_funcs
-from .lattice import DIMS, SCALARS, axis_funcs, types
+from .lattice import DIMS, SCALARS, axis_funcs, component_funcs, types
 from .stokes_kernels import bc_type, stencil_funcs, tangential_axes
 
 
@@ -168,6 +168,7 @@ def transfer_kernels(dim: int, scalar: type):
     read, add = index_funcs(dim, scalar)
     sample_weights = axis_funcs(scalar)[0]
     corners = 2**dim
+    get = component_funcs(dim, scalar)[0]
 
     @wp.func
     def weights(lat: Lattice, p: vec):
@@ -210,7 +211,7 @@ def transfer_kernels(dim: int, scalar: type):
         value = scalar(0.0)
         for c in range(wp.static(corners)):
             idx, w = corner(i0, i1, w0, w1, c)
-            if idx[d] != 0 and idx[d] != cells_c[d]:
+            if get(idx, d) != 0 and get(idx, d) != get(cells_c, d):
                 value += w * read(coarse, idx)
         return value
 
@@ -219,7 +220,7 @@ def transfer_kernels(dim: int, scalar: type):
         i0, i1, w0, w1 = weights(lat, position(n, origin, h))
         for c in range(wp.static(corners)):
             idx, w = corner(i0, i1, w0, w1, c)
-            if idx[d] != 0 and idx[d] != cells_c[d]:
+            if get(idx, d) != 0 and get(idx, d) != get(cells_c, d):
                 add(coarse, idx, w * value)
 
     if dim == 2:
@@ -228,14 +229,14 @@ def transfer_kernels(dim: int, scalar: type):
         def prolong2(coarse: array, lat: Lattice, cells_c: veci, fine: array, origin: vec, h: vec, d: int, cells_f: veci):
             i, j = wp.tid()
             n = veci(i, j)
-            if n[d] != 0 and n[d] != cells_f[d]:
+            if get(n, d) != 0 and get(n, d) != get(cells_f, d):
                 fine[i, j] = fine[i, j] + prolong_at(coarse, lat, n, origin, h, d, cells_c)
 
         @wp.kernel(module="unique")
         def restrict2(fine: array, origin: vec, h: vec, d: int, cells_f: veci, scale: scalar, lat: Lattice, cells_c: veci, coarse: array):
             i, j = wp.tid()
             n = veci(i, j)
-            if n[d] != 0 and n[d] != cells_f[d]:
+            if get(n, d) != 0 and get(n, d) != get(cells_f, d):
                 restrict_at(scale * fine[i, j], lat, n, origin, h, d, cells_c, coarse)
 
         return prolong2, restrict2
@@ -244,14 +245,14 @@ def transfer_kernels(dim: int, scalar: type):
     def prolong3(coarse: array, lat: Lattice, cells_c: veci, fine: array, origin: vec, h: vec, d: int, cells_f: veci):
         i, j, k = wp.tid()
         n = veci(i, j, k)
-        if n[d] != 0 and n[d] != cells_f[d]:
+        if get(n, d) != 0 and get(n, d) != get(cells_f, d):
             fine[i, j, k] = fine[i, j, k] + prolong_at(coarse, lat, n, origin, h, d, cells_c)
 
     @wp.kernel(module="unique")
     def restrict3(fine: array, origin: vec, h: vec, d: int, cells_f: veci, scale: scalar, lat: Lattice, cells_c: veci, coarse: array):
         i, j, k = wp.tid()
         n = veci(i, j, k)
-        if n[d] != 0 and n[d] != cells_f[d]:
+        if get(n, d) != 0 and get(n, d) != get(cells_f, d):
             restrict_at(scale * fine[i, j, k], lat, n, origin, h, d, cells_c, coarse)
 
     return prolong3, restrict3

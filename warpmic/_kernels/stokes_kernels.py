@@ -31,7 +31,7 @@ import functools
 import warp as wp
 
 from .interpolation_kernels import index_funcs
-from .lattice import DIMS, SCALARS, types
+from .lattice import DIMS, SCALARS, component_funcs, types
 
 
 @functools.cache
@@ -65,16 +65,17 @@ def stencil_funcs(dim: int, scalar: type):
     read, _ = index_funcs(dim, scalar)
     two = scalar(2.0)
 
+    get, put, getf = component_funcs(dim, scalar)
+
     @wp.func
     def shift(m: veci, axis: int, delta: int) -> veci:
-        r = m
-        r[axis] = r[axis] + delta
-        return r
+        return put(m, axis, get(m, axis) + delta)
 
     @wp.func
     def inside(x: array, bc: BC, w: scalar, m: veci, d: int, cells: veci) -> scalar:
         """v_d at a node of its lattice: the boundary value on the walls normal to d."""
-        if m[d] == 0 or m[d] == cells[d]:
+        md = get(m, d)
+        if md == 0 or md == get(cells, d):
             return w * read(bc.dirichlet, m)
         return read(x, m)
 
@@ -86,25 +87,26 @@ def stencil_funcs(dim: int, scalar: type):
         lies beyond a corner of a Dirichlet wall (only the pseudo-transient corner stresses, which no
         equation uses, ask for it) the same rule is applied to the wall value.
         """
-        q = m
-        c = m
-        if m[a] < 0 or m[a] == cells[a]:
-            hi = int(m[a] >= 0)
-            q[a] = hi * (cells[a] - 1)
-            c[a] = hi
-            return bc.sign[hi] * inside(x, bc, w, q, d, cells) + w * read(bc.tangent_a, c)
+        ma = get(m, a)
+        na = get(cells, a)
+        if ma < 0 or ma == na:
+            hi = int(ma >= 0)
+            sign = wp.where(hi == 1, bc.sign[1], bc.sign[0])
+            return sign * inside(x, bc, w, put(m, a, hi * (na - 1)), d, cells) + w * read(bc.tangent_a, put(m, a, hi))
         if wp.static(dim == 3):
-            if m[b] < 0 or m[b] == cells[b]:
-                hi = int(m[b] >= 0)
-                q[b] = hi * (cells[b] - 1)
-                c[b] = hi
-                return bc.sign[2 + hi] * inside(x, bc, w, q, d, cells) + w * read(bc.tangent_b, c)
+            mb = get(m, b)
+            nb = get(cells, b)
+            if mb < 0 or mb == nb:
+                hi = int(mb >= 0)
+                sign = wp.where(hi == 1, bc.sign[3], bc.sign[2])
+                return sign * inside(x, bc, w, put(m, b, hi * (nb - 1)), d, cells) + w * read(bc.tangent_b, put(m, b, hi))
         return inside(x, bc, w, m, d, cells)
 
     @wp.func
     def other(x: array, dirichlet: array, w: scalar, m: veci, j: int, cells: veci) -> scalar:
         """v_j at index m of its own lattice (always inside it): Dirichlet on the walls normal to j."""
-        if m[j] == 0 or m[j] == cells[j]:
+        mj = get(m, j)
+        if mj == 0 or mj == get(cells, j):
             return w * read(dirichlet, m)
         return read(x, m)
 
@@ -112,7 +114,7 @@ def stencil_funcs(dim: int, scalar: type):
     def normal_stress(x: array, bc: BC, eta_c: array, w: scalar, c: veci, d: int, a: int, b: int, cells: veci, inv_h: vec) -> scalar:
         """σ'_dd at centre c."""
         dv = own(x, bc, w, shift(c, d, 1), d, a, b, cells) - own(x, bc, w, c, d, a, b, cells)
-        return two * read(eta_c, c) * dv * inv_h[d]
+        return two * read(eta_c, c) * dv * getf(inv_h, d)
 
     @wp.func
     def shear_rate(
@@ -120,8 +122,8 @@ def stencil_funcs(dim: int, scalar: type):
         e: veci, d: int, j: int, a: int, b: int, cells: veci, inv_h: vec,
     ) -> scalar:
         """2 ε̇_dj = ∂v_d/∂x_j + ∂v_j/∂x_d at shear node e (a basic node in 2D, an edge in 3D)."""
-        dvd = (own(x, bc, w, e, d, a, b, cells) - own(x, bc, w, shift(e, j, -1), d, a, b, cells)) * inv_h[j]
-        dvj = (other(xj, dir_j, w, e, j, cells) - other(xj, dir_j, w, shift(e, d, -1), j, cells)) * inv_h[d]
+        dvd = (own(x, bc, w, e, d, a, b, cells) - own(x, bc, w, shift(e, j, -1), d, a, b, cells)) * getf(inv_h, j)
+        dvj = (other(xj, dir_j, w, e, j, cells) - other(xj, dir_j, w, shift(e, d, -1), j, cells)) * getf(inv_h, d)
         return dvd + dvj
 
     @wp.func
@@ -136,8 +138,8 @@ def stencil_funcs(dim: int, scalar: type):
     def dirichlet_scale(eta_c: array, n: veci, d: int, cells: veci, inv_h: vec) -> scalar:
         """Scale s ~ η/h² of a Dirichlet row, from the centre next to the wall node n."""
         c = n
-        if n[d] == cells[d]:
-            c[d] = cells[d] - 1
+        if get(n, d) == get(cells, d):
+            c = put(n, d, get(cells, d) - 1)
         h2 = scalar(0.0)
         for k in range(wp.static(dim)):
             h2 += inv_h[k] * inv_h[k]
