@@ -10,6 +10,9 @@
 # output goes to $OUT/session_<part>.log, tables to $OUT (at most 8 files come back per call).
 # The CPU compiler (warp-clang.so) is not part of the staged wheel: .gpu/warp-clang.so.xz, when carried,
 # is unpacked so that CPU kernels (the agreement tests) build there too.
+# Kernels compiled ahead of time (benchmarks/cuda_precompile.py, CUBINs for sm_90 without their sources)
+# come as .gpu/cache.tar.xz and are unpacked into $WARP_CACHE_PATH; every module the GPU machine still
+# had to compile leaves its .cu source there, so the log counts them.
 set -u
 OUT=${OUT:-out/gpu}
 mkdir -p "$OUT"
@@ -17,6 +20,10 @@ export PYTHONUNBUFFERED=1
 if [ -f .gpu/warp-clang.so.xz ] && [ ! -f /tmp/site/warp/bin/warp-clang.so ]; then
   xz -dc .gpu/warp-clang.so.xz > /tmp/site/warp/bin/warp-clang.so
 fi
+if [ -n "${WARP_CACHE_PATH:-}" ] && [ -f .gpu/cache.tar.xz ] && [ ! -d "$WARP_CACHE_PATH/1.19.0" ]; then
+  mkdir -p "$WARP_CACHE_PATH" && tar -C "$WARP_CACHE_PATH" -xJf .gpu/cache.tar.xz
+fi
+compiled_here() { find "${WARP_CACHE_PATH:-/nonexistent}" -name "*.cu" 2>/dev/null | wc -l; }
 LIMIT=${2:-540}
 LOG="$OUT/session_${1:-none}.log"
 start=$(date +%s)
@@ -56,4 +63,4 @@ case "${1:-}" in
     echo "usage: $0 a|stages|b|c|all|tests [seconds]" >&2; exit 2
     ;;
 esac
-echo "part ${1:-} done in $(( $(date +%s) - start )) s" | tee -a "$LOG"
+echo "part ${1:-} done in $(( $(date +%s) - start )) s; CUDA modules compiled on this machine so far: $(compiled_here)" | tee -a "$LOG"
