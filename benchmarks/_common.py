@@ -6,6 +6,7 @@ import datetime
 import json
 import os
 import platform
+import hashlib
 import subprocess
 import time
 from pathlib import Path
@@ -39,13 +40,28 @@ def cpu_model() -> str:
     return platform.processor() or platform.machine()
 
 
+def source_tree_hash(package: Path) -> str:
+    """A short sha256 of the package's .py files (names and contents): names the code that ran even where a
+    copied checkout's git metadata is stale (the GPU machine's copy reports an older HEAD)."""
+    digest = hashlib.sha256()
+    for path in sorted(package.rglob("*.py")):
+        digest.update(str(path.relative_to(package)).encode())
+        digest.update(path.read_bytes())
+    return digest.hexdigest()[:10]
+
+
 def source_version() -> str:
-    """The git commit of the checkout ('+dirty' with local changes under warpmic/), or where warpmic came from."""
+    """The git commit of the checkout ('+dirty' with local changes under warpmic/) and the package's tree hash,
+    or where warpmic came from."""
     import warpmic
 
     package = Path(warpmic.__file__).resolve().parent
     if package != ROOT / "warpmic":
         return f"imported from {package}"
+    return f"{_git_version()} (tree {source_tree_hash(package)})"
+
+
+def _git_version() -> str:
     try:
         head = subprocess.run(["git", "-C", str(ROOT), "rev-parse", "--short", "HEAD"], capture_output=True, text=True,
                               check=True).stdout.strip()

@@ -225,3 +225,23 @@ def test_stencil_kernels_keep_their_vectors_in_registers(tmp_path):
         ptx = path.read_text()
         assert ".entry" in ptx and "ld.global" in ptx, name
         assert ptx.count("st.local") == 0 and ptx.count("ld.local") == 0, f"{name} uses local memory"
+
+
+def test_random_start_kernel_is_uniform_and_reproducible(device):
+    """The power iterations' start vector: uniform on [−1, 1) (mean 0 ± 4σ, variance 1/3 ± 4σ for
+    n = 4096 draws), the same numbers for the same seed, different ones for another seed."""
+    import warp as wp
+    from warpmic._kernels import multigrid_kernels as MK
+
+    n = 4096
+    draws = []
+    for seed in (0, 0, 1):
+        out = wp.empty(n, dtype=wp.float64, device=device)
+        wp.launch(MK.random_kernel(wp.float64), dim=n, inputs=[seed, out], device=device)
+        draws.append(out.numpy())
+    u = draws[0]
+    assert u.min() >= -1.0 and u.max() < 1.0
+    assert abs(u.mean()) < 4.0 * np.sqrt(1.0 / 3.0 / n)
+    assert abs(u.var() - 1.0 / 3.0) < 4.0 * np.sqrt(4.0 / 45.0 / n)  # Var(u²) = 1/5 − 1/9 for u ~ U(−1, 1)
+    np.testing.assert_array_equal(draws[0], draws[1])
+    assert not np.array_equal(draws[0], draws[2])

@@ -370,6 +370,21 @@ def gram_schmidt_kernels(scalar: type):
     return dots, subtract
 
 
+@functools.cache
+def random_kernel(scalar: type):
+    """out[i] = uniform in [−1, 1) from Warp's counter-based generator (seed, i): the same numbers
+    on every device, generated where the array lives (a host draw of 5e7 normals and its upload
+    took a second of every refresh at 256³)."""
+
+    @wp.kernel(module="unique")
+    def uniform(seed: int, out: wp.array(dtype=scalar)):
+        i = wp.tid()
+        state = wp.rand_init(seed, i)
+        out[i] = scalar(2.0) * scalar(wp.randf(state)) - scalar(1.0)
+
+    return uniform
+
+
 for _dim in DIMS:
     for _scalar in SCALARS:
         transfer_kernels(_dim, _scalar)
@@ -380,3 +395,4 @@ for _dim in DIMS:
 for _scalar in SCALARS:
     chebyshev_kernels(_scalar)
     gram_schmidt_kernels(_scalar)
+    random_kernel(_scalar)

@@ -264,11 +264,10 @@ class MultigridPreconditioner:
 
     # ------------------------------------------------------------------ setup
     def _chebyshev_bounds(self, iterations: int) -> None:
-        rng = np.random.default_rng(0)
-        for level in self.levels:
-            sc = level.system.grid.scalar
-            v = wp.array(rng.standard_normal(level.system.velocity_size).astype(level.system.grid.dtype), dtype=sc,
-                         device=level.system.grid.device)
+        for index, level in enumerate(self.levels):
+            sc, dev = level.system.grid.scalar, level.system.grid.device
+            v = wp.empty(level.system.velocity_size, dtype=sc, device=dev)
+            wp.launch(MK.random_kernel(sc), dim=v.shape[0], inputs=[index, v], device=dev)  # fixed seeds: reproducible
             w = wp.zeros_like(v)
             lam = 1.0
             scale_into = K.vector_kernels(sc)[3]
