@@ -107,10 +107,12 @@ def test_schur_diagonal_hand_computed(device):
     np.testing.assert_allclose(s[2:-2, 2:-2], -1.5 / 8.0, rtol=1e-13)
 
 
-@pytest.mark.parametrize("n", [1, 255, 256, 1000])
+@pytest.mark.parametrize("n", [1, 255, 256, 1000, 2 * 3 * 256 + 17])
+@pytest.mark.parametrize("chunk", [1, 3])
 @pytest.mark.parametrize("dtype", [np.float64, np.float32])
-def test_gram_schmidt_kernels_against_numpy(device, n, dtype):
-    """The FGMRES multi-dot (tiles of 256, a partial last tile) and the combined update."""
+def test_gram_schmidt_kernels_against_numpy(device, n, chunk, dtype):
+    """The FGMRES multi-dot (tiles of 256 entries, ``chunk`` tiles per block, a partial last tile
+    and block) and the combined update."""
     import warp as wp
 
     from warpmic._kernels import multigrid_kernels as MK
@@ -121,7 +123,7 @@ def test_gram_schmidt_kernels_against_numpy(device, n, dtype):
     V, w = rng.standard_normal((5, n)).astype(dtype), rng.standard_normal(n).astype(dtype)
     Vd, wd = wp.array(V, dtype=sc, device=device), wp.array(w, dtype=sc, device=device)
     out = wp.zeros(5, dtype=sc, device=device)
-    wp.launch_tiled(dots, dim=[(n + MK.GS_TILE - 1) // MK.GS_TILE], inputs=[Vd, wd, 4, out], block_dim=MK.GS_TILE, device=device)
+    wp.launch_tiled(dots, dim=[MK.gs_blocks(n, chunk)], inputs=[Vd, wd, 4, chunk, out], block_dim=MK.GS_TILE, device=device)
     expected = np.concatenate([V[:4].astype(np.float64) @ w, [w.astype(np.float64) @ w]])
     tol = 1e-13 if dtype == np.float64 else 2e-6
     np.testing.assert_allclose(out.numpy(), expected, rtol=tol, atol=tol * np.sqrt(n))

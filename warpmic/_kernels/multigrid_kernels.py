@@ -336,7 +336,13 @@ def coarsen_kernel(dim: int, scalar: type):
     return coarsen3
 
 
-GS_TILE = 256  # entries of a vector per block in the Gram-Schmidt dot products (= block_dim)
+GS_TILE = 256  # entries of a vector per tile in the Gram-Schmidt dot products (= block_dim)
+GS_CHUNK = 16  # tiles per block
+
+
+def gs_blocks(n: int, chunk: int = GS_CHUNK) -> int:
+    """Blocks of the ``dots`` launch for vectors of n entries."""
+    return max(1, -(-n // (chunk * GS_TILE)))
 
 
 @functools.cache
@@ -344,20 +350,30 @@ def gram_schmidt_kernels(scalar: type):
     """Classical Gram-Schmidt in two passes over memory (the FGMRES basis as rows of a 2D array).
 
     ``dots``: out[i] += Σ_t V[i, t] w[t] for i < count, and out[count] += Σ_t w[t]²; launched
-    tiled, one block per ``GS_TILE`` entries, w read once per block and each V row once (the
-    modified Gram-Schmidt loop reads w and writes it once per row). ``subtract``:
-    w[t] −= Σ_{i<count} h[i] V[i, t], h read on the device.
+    tiled (``block_dim`` = ``GS_TILE``), one block per ``chunk`` tiles of ``GS_TILE`` entries
+    (:func:`gs_blocks`): each V row read once, w once per row from cache, one reduction and one
+    atomic add per row and block. With one tile per block (chunk 1) the atomics on the count + 1
+    sums and the reductions bounded the kernel: 7.5 ms for 22 rows of 6.7e7 float64 on an H200,
+    37 % of the copy bandwidth. ``subtract``: w[t] −= Σ_{i<count} h[i] V[i, t], h read on the device.
     """
     array = wp.array(dtype=scalar)
 
     @wp.kernel(module="unique")
-    def dots(V: wp.array2d(dtype=scalar), w: array, count: int, out: array):
+    def dots(V: wp.array2d(dtype=scalar), w: array, count: int, chunk: int, out: array):
         b = wp.tid()
-        wt = wp.tile_load(w, shape=GS_TILE, offset=b * GS_TILE)
+        base = b * chunk * GS_TILE
         for i in range(count):
-            vt = wp.tile_load(V[i], shape=GS_TILE, offset=b * GS_TILE)
-            wp.tile_atomic_add(out, wp.tile_sum(wp.tile_map(wp.mul, vt, wt)), offset=i)
-        wp.tile_atomic_add(out, wp.tile_sum(wp.tile_map(wp.mul, wt, wt)), offset=count)
+            acc = wp.tile_zeros(shape=GS_TILE, dtype=scalar)
+            for c in range(chunk):
+                wt = wp.tile_load(w, shape=GS_TILE, offset=base + c * GS_TILE)
+                vt = wp.tile_load(V[i], shape=GS_TILE, offset=base + c * GS_TILE)
+                acc += wp.tile_map(wp.mul, vt, wt)
+            wp.tile_atomic_add(out, wp.tile_sum(acc), offset=i)
+        acc = wp.tile_zeros(shape=GS_TILE, dtype=scalar)
+        for c in range(chunk):
+            wt = wp.tile_load(w, shape=GS_TILE, offset=base + c * GS_TILE)
+            acc += wp.tile_map(wp.mul, wt, wt)
+        wp.tile_atomic_add(out, wp.tile_sum(acc), offset=count)
 
     @wp.kernel(module="unique")
     def subtract(V: wp.array2d(dtype=scalar), h: array, count: int, w: array):
