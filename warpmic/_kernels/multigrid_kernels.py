@@ -337,10 +337,17 @@ def coarsen_kernel(dim: int, scalar: type):
 
 
 GS_TILE = 256  # entries of a vector per tile in the Gram-Schmidt dot products (= block_dim)
-GS_CHUNK = 16  # tiles per block
+GS_CHUNK_BYTES = 32  # per thread and basis row: 4 float64 or 8 float32 tiles per block
 
 
-def gs_blocks(n: int, chunk: int = GS_CHUNK) -> int:
+def gs_chunk(scalar: type) -> int:
+    """Tiles per block of the ``dots`` launch. Measured on an H100 (22 rows of 6.7e7 entries,
+    benchmarks/results/gram_schmidt_dots_*.json): float64 4.5 ms with 4 tiles per block against
+    7.3 ms with 1 and 7.6 ms with 16; float32 2.4 ms with 8 against 8.4 ms with 1."""
+    return max(1, GS_CHUNK_BYTES // wp.types.type_size_in_bytes(scalar))
+
+
+def gs_blocks(n: int, chunk: int) -> int:
     """Blocks of the ``dots`` launch for vectors of n entries."""
     return max(1, -(-n // (chunk * GS_TILE)))
 
@@ -352,9 +359,10 @@ def gram_schmidt_kernels(scalar: type):
     ``dots``: out[i] += Σ_t V[i, t] w[t] for i < count, and out[count] += Σ_t w[t]²; launched
     tiled (``block_dim`` = ``GS_TILE``), one block per ``chunk`` tiles of ``GS_TILE`` entries
     (:func:`gs_blocks`): each V row read once, w once per row from cache, one reduction and one
-    atomic add per row and block. With one tile per block (chunk 1) the atomics on the count + 1
-    sums and the reductions bounded the kernel: 7.5 ms for 22 rows of 6.7e7 float64 on an H200,
-    37 % of the copy bandwidth. ``subtract``: w[t] −= Σ_{i<count} h[i] V[i, t], h read on the device.
+    atomic add per row and block (:func:`gs_chunk` tiles per block). With one tile per block the
+    atomics on the count + 1 sums and the reductions bounded the kernel: 7.3 ms for 22 rows of
+    6.7e7 float64 on an H100, 56 % of the copy bandwidth; 4.5 ms (92 %) with 4 tiles per block.
+    ``subtract``: w[t] −= Σ_{i<count} h[i] V[i, t], h read on the device.
     """
     array = wp.array(dtype=scalar)
 

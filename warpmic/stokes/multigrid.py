@@ -510,7 +510,8 @@ def fgmres(apply_K, apply_M, b: wp.array, x: wp.array, *, atol: float, restart: 
     axpby = K.vector_kernels(sc)[1]
     dots, subtract = MK.gram_schmidt_kernels(sc)
     n = b.shape[0]
-    blocks = MK.gs_blocks(n)
+    chunk = MK.gs_chunk(sc)
+    blocks = MK.gs_blocks(n, chunk)
     workspace = {} if workspace is None else workspace
 
     def buffer(name: str, shape) -> wp.array:  # kept across calls in ``workspace`` (a time loop's solves)
@@ -532,7 +533,7 @@ def fgmres(apply_K, apply_M, b: wp.array, x: wp.array, *, atol: float, restart: 
         h = np.zeros(count)
         for _ in range(2):
             sums.zero_()
-            wp.launch_tiled(dots, dim=[blocks], inputs=[V, w, count, MK.GS_CHUNK, sums], block_dim=MK.GS_TILE, device=dev)
+            wp.launch_tiled(dots, dim=[blocks], inputs=[V, w, count, chunk, sums], block_dim=MK.GS_TILE, device=dev)
             wp.launch(subtract, dim=n, inputs=[V, sums, count, w], device=dev)
             wp.utils.array_inner(w, w, out=sums[count + 1: count + 2])
             values = sums.numpy().astype(np.float64)
