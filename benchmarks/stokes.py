@@ -360,13 +360,19 @@ def iteration_counts(device, dtype, sizes_2d: list[int], sizes_3d: list[int], ca
                 for method in ("multigrid", "pseudo_transient"):
                     options = {}
                     if method == "pseudo_transient":
-                        probe = wm.solve_stokes  # time 200 iterations to size the cap
-                        t0 = time.perf_counter()
-                        try:
-                            probe(grid, method=method, rtol=1e-30, max_iterations=200, check_every=100, **spec)
-                        except wm.StokesError:
-                            pass
-                        per_it = (time.perf_counter() - t0) / 200
+                        # size the cap from the difference of a 200- and a 1200-iteration probe: one
+                        # probe's time is mostly set-up (system, graph capture), which made the caps 5-10x
+                        # too small on the GPU (session 3: 1024² stopped at 1.3 s of an 8 s cap)
+                        def probe(iterations: int) -> float:
+                            t0 = time.perf_counter()
+                            try:
+                                wm.solve_stokes(grid, method=method, rtol=1e-30, max_iterations=iterations, check_every=100, **spec)
+                            except wm.StokesError:
+                                pass
+                            return time.perf_counter() - t0
+
+                        probe(200)  # kernels loaded
+                        per_it = max(probe(1200) - probe(200), 0.0) / 1000
                         options = dict(max_iterations=int(max(1000, cap_seconds / max(per_it, 1e-9))))
                     row = dict(dim=dim, n=n, contrast=contrast, method=method)
                     t0 = time.perf_counter()
