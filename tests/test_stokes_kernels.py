@@ -220,10 +220,11 @@ def test_stencil_kernels_keep_their_vectors_in_registers(tmp_path):
     from warpmic._kernels import stokes_kernels as K
 
     kernels = {"momentum3 (v_x)": K.momentum_kernel(3, wp.float64, 0), "momentum2 (v_y)": K.momentum_kernel(2, wp.float64, 1),
+               "homogeneous momentum3 (v_z)": K.momentum_kernel(3, wp.float64, 2, True),
                "pseudo-transient shear3": PK.shear_kernel(3, wp.float64, 0, 2), "prolong3": MK.transfer_kernels(3, wp.float64)[0],
                "restrict3": MK.transfer_kernels(3, wp.float64)[1]}
     for name, kernel in kernels.items():
-        (path,) = wp.compile_aot_module(kernel.module, arch=90, use_ptx=True, module_dir=tmp_path / name.split()[0])
+        (path,) = wp.compile_aot_module(kernel.module, arch=90, use_ptx=True, module_dir=tmp_path / name.replace(" ", "_"))
         ptx = path.read_text()
         assert ".entry" in ptx and "ld.global" in ptx, name
         assert ptx.count("st.local") == 0 and ptx.count("ld.local") == 0, f"{name} uses local memory"

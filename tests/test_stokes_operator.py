@@ -54,6 +54,30 @@ def test_matrix_free_equals_assembled(device, cells, bcs):
         assert abs(A - A.T).max() <= 1e-12 * abs(A).max(), f"velocity block not symmetric ({name})"
 
 
+@pytest.mark.parametrize("cells, bcs", [((6, 5), BCS_2D), ((4, 3, 5), BCS_3D)], ids=["2d", "3d"])
+def test_homogeneous_momentum_kernel_equals_the_general_one(device, cells, bcs):
+    """The multigrid's velocity-block kernel (no pressure, forcing or boundary values read) gives
+    the general kernel's −K_vv x with w = 0 and P = 0, value for value, for every boundary type,
+    and equals the assembled velocity block."""
+    from warpmic._kernels import stokes_kernels as K
+
+    rng = np.random.default_rng(2)
+    grid = wm.Grid(cells=cells, extent=(1.0, 0.8, 1.2)[: len(cells)], device=device)
+    for name, bc in bcs.items():
+        system = StokesSystem(grid, _viscosity, density=lambda *x: 1.0 + x[0], bc=bc,
+                              body_force=lambda *x: tuple(np.cos(c) for c in x))
+        nv = system.velocity_size
+        x, y = _random(system, rng), _random(system, rng)
+        fast, general = system.zeros(), system.zeros()
+        system._launch(x, 0.0, -1.0, y, 0.5, fast, velocity_only=True)  # the homogeneous kernel
+        system._launch(x, 0.0, -1.0, y, 0.5, general, velocity_only=True, pressure=system._zero_p())  # the general one
+        np.testing.assert_array_equal(fast.numpy()[:nv], general.numpy()[:nv], err_msg=name)
+        A = assemble(system)[:nv, :nv]
+        expected = A @ x.numpy()[:nv] + 0.5 * y.numpy()[:nv]
+        assert np.abs(fast.numpy()[:nv] - expected).max() <= 1e-13 * np.abs(expected).max(), name
+    assert K.momentum_kernel(len(cells), grid.scalar, 0, True) is not K.momentum_kernel(len(cells), grid.scalar, 0)
+
+
 def test_stencil_hand_computed(device):
     # 2 × 1 cells, h = 1/2, η = 1: only vx[1, 0] = 1 and P = (1, 0); ρ = 3, g = (1, 0).
     # σ'xx(c0) = 2 (1 − 0)/h = 4, σ'xx(c1) = 2 (0 − 1)/h = −4, so ∂σ'xx/∂x = −16; −∂P/∂x = +2; ρ g_x = 3.

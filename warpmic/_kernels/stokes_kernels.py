@@ -57,8 +57,12 @@ def tangential_axes(dim: int, d: int) -> tuple[int, int]:
 
 
 @functools.cache
-def stencil_funcs(dim: int, scalar: type):
-    """Reads of velocities with Dirichlet walls and ghost nodes, and the stresses."""
+def stencil_funcs(dim: int, scalar: type, homogeneous: bool = False):
+    """Reads of velocities with Dirichlet walls and ghost nodes, and the stresses.
+
+    ``homogeneous``: the variant for w = 0 (the linear operator −K x of the iterative solvers), where
+    every boundary value is zero: the wall and ghost constants are not read (the same values, up to
+    the sign of a zero)."""
     vec, veci, _, _, _ = types(dim, scalar)
     array = wp.array(dtype=scalar, ndim=dim)
     BC = bc_type(dim, scalar)
@@ -76,6 +80,8 @@ def stencil_funcs(dim: int, scalar: type):
         """v_d at a node of its lattice: the boundary value on the walls normal to d."""
         md = get(m, d)
         if md == 0 or md == get(cells, d):
+            if wp.static(homogeneous):
+                return scalar(0.0)
             return w * read(bc.dirichlet, m)
         return read(x, m)
 
@@ -92,6 +98,8 @@ def stencil_funcs(dim: int, scalar: type):
         if ma < 0 or ma == na:
             hi = int(ma >= 0)
             sign = wp.where(hi == 1, bc.sign[1], bc.sign[0])
+            if wp.static(homogeneous):
+                return sign * inside(x, bc, w, put(m, a, hi * (na - 1)), d, cells)
             return sign * inside(x, bc, w, put(m, a, hi * (na - 1)), d, cells) + w * read(bc.tangent_a, put(m, a, hi))
         if wp.static(dim == 3):
             mb = get(m, b)
@@ -99,6 +107,8 @@ def stencil_funcs(dim: int, scalar: type):
             if mb < 0 or mb == nb:
                 hi = int(mb >= 0)
                 sign = wp.where(hi == 1, bc.sign[3], bc.sign[2])
+                if wp.static(homogeneous):
+                    return sign * inside(x, bc, w, put(m, b, hi * (nb - 1)), d, cells)
                 return sign * inside(x, bc, w, put(m, b, hi * (nb - 1)), d, cells) + w * read(bc.tangent_b, put(m, b, hi))
         return inside(x, bc, w, m, d, cells)
 
@@ -107,6 +117,8 @@ def stencil_funcs(dim: int, scalar: type):
         """v_j at index m of its own lattice (always inside it): Dirichlet on the walls normal to j."""
         mj = get(m, j)
         if mj == 0 or mj == get(cells, j):
+            if wp.static(homogeneous):
+                return scalar(0.0)
             return w * read(dirichlet, m)
         return read(x, m)
 
@@ -149,13 +161,17 @@ def stencil_funcs(dim: int, scalar: type):
 
 
 @functools.cache
-def momentum_kernel(dim: int, scalar: type, d: int):
-    """out = alpha * F_d(x) + beta * y on every v_d node (F_d of the module doc)."""
+def momentum_kernel(dim: int, scalar: type, d: int, homogeneous: bool = False):
+    """out = alpha * F_d(x) + beta * y on every v_d node (F_d of the module doc).
+
+    ``homogeneous``: the variant for w = 0 and P = 0 (the velocity block of the multigrid), which
+    reads neither the pressure, the forcing nor the boundary values (two of the ten arrays a v_d
+    node reads); it gives the general kernel's values up to the sign of a zero."""
     vec, veci, _, _, _ = types(dim, scalar)
     array = wp.array(dtype=scalar, ndim=dim)
     BC = bc_type(dim, scalar)
     read, _ = index_funcs(dim, scalar)
-    shift, own, other, normal_stress, shear_stress, dirichlet_scale, _ = stencil_funcs(dim, scalar)
+    shift, own, other, normal_stress, shear_stress, dirichlet_scale, _ = stencil_funcs(dim, scalar, homogeneous)
     a, b = tangential_axes(dim, d)
 
     @wp.func
@@ -164,6 +180,8 @@ def momentum_kernel(dim: int, scalar: type, d: int):
         force: array, bc: BC, dir_a: array, dir_b: array, w: scalar, n: veci, cells: veci, inv_h: vec,
     ) -> scalar:
         if n[d] == 0 or n[d] == cells[d]:
+            if wp.static(homogeneous):
+                return -dirichlet_scale(eta_c, n, d, cells, inv_h) * read(xd, n)
             return dirichlet_scale(eta_c, n, d, cells, inv_h) * (w * read(bc.dirichlet, n) - read(xd, n))
         f = (normal_stress(xd, bc, eta_c, w, n, d, a, b, cells, inv_h)
              - normal_stress(xd, bc, eta_c, w, shift(n, d, -1), d, a, b, cells, inv_h)) * inv_h[d]
@@ -172,6 +190,8 @@ def momentum_kernel(dim: int, scalar: type, d: int):
         if wp.static(dim == 3):
             f += (shear_stress(xd, bc, xb, dir_b, eta_b, w, shift(n, b, 1), d, b, a, b, cells, inv_h)
                   - shear_stress(xd, bc, xb, dir_b, eta_b, w, n, d, b, a, b, cells, inv_h)) * inv_h[b]
+        if wp.static(homogeneous):
+            return f
         f -= (read(p, n) - read(p, shift(n, d, -1))) * inv_h[d]
         return f + w * read(force, n)
 
@@ -330,6 +350,7 @@ for _dim in DIMS:
     for _scalar in SCALARS:
         for _d in range(_dim):
             momentum_kernel(_dim, _scalar, _d)
+            momentum_kernel(_dim, _scalar, _d, True)
         continuity_kernel(_dim, _scalar)
         copy_wall_kernel(_dim, _scalar)
 for _scalar in SCALARS:

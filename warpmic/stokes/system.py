@@ -467,10 +467,11 @@ class StokesSystem:
         outs = self.views(out) if not velocity_only else self._velocity_views(out)
         ys = (self.views(y) if not velocity_only else self._velocity_views(y)) if y is not None else outs
         p = xs[dim] if not velocity_only else (pressure if pressure is not None else self._zero_p())
+        homogeneous = velocity_only and pressure is None and w == 0.0  # the multigrid's velocity block
         for d in range(dim):
             a, b = K.tangential_axes(dim, d)
             tape.launch(
-                K.momentum_kernel(dim, sc, d),
+                K.momentum_kernel(dim, sc, d, homogeneous),
                 dim=self.shapes[d],
                 inputs=[
                     xs[d], xs[a], xs[b] if b >= 0 else self.dummy, p, self.eta["centers"],
