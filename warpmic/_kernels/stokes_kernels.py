@@ -86,6 +86,16 @@ def stencil_funcs(dim: int, scalar: type, homogeneous: bool = False):
         return read(x, m)
 
     @wp.func
+    def ghost(x: array, bc: BC, w: scalar, m: veci, d: int, axis: int, n_axis: int, sign_lo: scalar, sign_hi: scalar,
+              tangent: array, cells: veci) -> scalar:
+        """v_d at a ghost index m beyond the wall of tangential ``axis`` (m[axis] = −1 or n_axis)."""
+        hi = int(get(m, axis) >= 0)
+        value = wp.where(hi == 1, sign_hi, sign_lo) * inside(x, bc, w, put(m, axis, hi * (n_axis - 1)), d, cells)
+        if wp.static(homogeneous):
+            return value
+        return value + w * read(tangent, put(m, axis, hi))
+
+    @wp.func
     def own(x: array, bc: BC, w: scalar, m: veci, d: int, a: int, b: int, cells: veci) -> scalar:
         """v_d at index m: Dirichlet on the walls normal to d, ghosts beyond the tangential walls.
 
@@ -96,20 +106,12 @@ def stencil_funcs(dim: int, scalar: type, homogeneous: bool = False):
         ma = get(m, a)
         na = get(cells, a)
         if ma < 0 or ma == na:
-            hi = int(ma >= 0)
-            sign = wp.where(hi == 1, bc.sign[1], bc.sign[0])
-            if wp.static(homogeneous):
-                return sign * inside(x, bc, w, put(m, a, hi * (na - 1)), d, cells)
-            return sign * inside(x, bc, w, put(m, a, hi * (na - 1)), d, cells) + w * read(bc.tangent_a, put(m, a, hi))
+            return ghost(x, bc, w, m, d, a, na, bc.sign[0], bc.sign[1], bc.tangent_a, cells)
         if wp.static(dim == 3):
             mb = get(m, b)
             nb = get(cells, b)
             if mb < 0 or mb == nb:
-                hi = int(mb >= 0)
-                sign = wp.where(hi == 1, bc.sign[3], bc.sign[2])
-                if wp.static(homogeneous):
-                    return sign * inside(x, bc, w, put(m, b, hi * (nb - 1)), d, cells)
-                return sign * inside(x, bc, w, put(m, b, hi * (nb - 1)), d, cells) + w * read(bc.tangent_b, put(m, b, hi))
+                return ghost(x, bc, w, m, d, b, nb, bc.sign[2], bc.sign[3], bc.tangent_b, cells)
         return inside(x, bc, w, m, d, cells)
 
     @wp.func
