@@ -26,9 +26,16 @@ from warp._src import context as _context
 
 
 def install(arch: int = 90, use_ptx: bool = False) -> dict:
-    """Wrap ``Module.load``: after each CPU load, compile that module for CUDA ``arch`` as well."""
-    done: dict = {"modules": set(), "seconds": 0.0, "compiled": 0}
+    """Wrap ``Module.load``: after each CPU load, compile that module for CUDA ``arch`` as well.
+    Returns the tally (``modules`` seen, ``compiled``, ``seconds``) and, under ``"uninstall"``, the
+    function that puts ``Module.load`` back."""
     original = _context.Module.load
+    done: dict = {"modules": set(), "seconds": 0.0, "compiled": 0}
+
+    def uninstall() -> None:
+        _context.Module.load = original
+
+    done["uninstall"] = uninstall
 
     def load(self, device, block_dim=None, *args, **kwargs):
         result = original(self, device, block_dim, *args, **kwargs)

@@ -10,8 +10,8 @@
 # output goes to $OUT/session_<part>.log, tables to $OUT (at most 8 files come back per call).
 # The CPU compiler (warp-clang.so) is not part of the staged wheel: .gpu/warp-clang.so.xz, when carried,
 # is unpacked so that CPU kernels (the agreement tests) build there too.
-# Kernels compiled ahead of time (benchmarks/cuda_precompile.py, CUBINs for sm_90 without their sources)
-# come as .gpu/cache.tar.xz and are unpacked into $WARP_CACHE_PATH; every module the GPU machine still
+# Kernels compiled ahead of time on the workstation (bash benchmarks/gpu_precompile.sh: CUBINs for sm_90 without
+# their sources) come as .gpu/cache.tar.xz and are unpacked into $WARP_CACHE_PATH; every module the GPU machine still
 # had to compile leaves its .cu source there, so the log counts them.
 set -u
 OUT=${OUT:-out/gpu}

@@ -1,0 +1,27 @@
+#!/usr/bin/env bash
+# Runs on the workstation (no GPU): compiles, for sm_90 (H100 and H200), every CUDA kernel that the parts of
+# benchmarks/gpu_session.sh load, by running their CPU counterparts on tiny sizes under
+# benchmarks/cuda_precompile.py, and packs the kernel cache without its sources into .gpu/cache.tar.xz
+# (about 3.5 MB). Carry that file in the first device call; gpu_session.sh unpacks it into $WARP_CACHE_PATH.
+#   bash benchmarks/gpu_precompile.sh [cache dir, default /tmp/gpucache]
+# Only modules changed since the last run compile again (the cache is keyed by each kernel's hash).
+set -euo pipefail
+cd "$(dirname "$0")/.."
+export WARP_CACHE_PATH=${1:-/tmp/gpucache}
+scratch=$(mktemp -d)
+cp -a benchmarks/results "$scratch/results.keep"  # the CPU runs below write tables there: restored at the end
+P="python3 benchmarks/cuda_precompile.py"
+# the CPU/CUDA agreement tests: their CPU halves run, their CUDA halves fail here (no device)
+$P --pretend-cuda pytest -q -p no:cacheprovider tests -k agree > "$scratch/agree.log" 2>&1 || true
+grep cuda_precompile "$scratch/agree.log"
+$P script benchmarks/transfer.py --device cpu --sizes 8 --out "$scratch" | grep cuda_precompile
+$P script benchmarks/stokes.py --gpu --device cpu --sizes 8 --pt-seconds 1 | grep cuda_precompile
+$P script benchmarks/stokes.py --counts --device cpu --counts-2d 16 --counts-3d 8 --cap-seconds 1 --suffix _precompile | grep cuda_precompile
+$P script benchmarks/stokes.py --device cpu --quick | grep cuda_precompile
+$P script benchmarks/model_stages.py --device cpu --sizes2d 16 --sizes3d 8 --steps 2 --out "$scratch" | grep cuda_precompile
+$P script benchmarks/gram_schmidt_dots.py --device cpu --n 5000 --out "$scratch" | grep cuda_precompile
+rm -rf benchmarks/results && mv "$scratch/results.keep" benchmarks/results
+mkdir -p .gpu
+tar -C "$WARP_CACHE_PATH" -cf - --exclude="*.cu" --exclude="*.cpp" . | xz -6 -T0 > .gpu/cache.tar.xz
+echo "wrote .gpu/cache.tar.xz ($(du -h .gpu/cache.tar.xz | cut -f1)) from $WARP_CACHE_PATH"
+rm -rf "$scratch"
