@@ -3,11 +3,11 @@
 # benchmarks/gpu_session.sh load, by running their CPU counterparts on tiny sizes under
 # benchmarks/cuda_precompile.py, and packs the kernel cache without its sources into .gpu/cache.tar.xz
 # (about 3.5 MB). Carry that file in the first device call; gpu_session.sh unpacks it into $WARP_CACHE_PATH.
-#   bash benchmarks/gpu_precompile.sh [cache dir, default /tmp/gpucache]
+#   bash benchmarks/gpu_precompile.sh [cache dir, default .gpucache (git-ignored)]
 # Only modules changed since the last run compile again (the cache is keyed by each kernel's hash).
 set -euo pipefail
 cd "$(dirname "$0")/.."
-export WARP_CACHE_PATH=${1:-/tmp/gpucache}
+export WARP_CACHE_PATH=${1:-$PWD/.gpucache}
 scratch=$(mktemp -d)
 cp -a benchmarks/results "$scratch/results.keep"  # the CPU runs below write tables there: restored at the end
 P="python3 benchmarks/cuda_precompile.py"
