@@ -3,7 +3,7 @@
 # benchmarks/gpu_session.sh load, by running their CPU counterparts on tiny sizes under
 # benchmarks/cuda_precompile.py, and packs the kernel cache without its sources into .gpu/cache.tar.xz
 # (about 3.5 MB). Carry that file in the first device call; gpu_session.sh unpacks it into $WARP_CACHE_PATH.
-#   [FULL=1] bash benchmarks/gpu_precompile.sh [cache dir, default .gpucache (git-ignored)]
+#   bash benchmarks/gpu_precompile.sh [cache dir, default .gpucache (git-ignored)]
 # Only modules changed since the last run compile again (the cache is keyed by each kernel's hash).
 set -euo pipefail
 cd "$(dirname "$0")/.."
@@ -11,9 +11,9 @@ export WARP_CACHE_PATH=${1:-$PWD/.gpucache}
 scratch=$(mktemp -d)
 cp -a benchmarks/results "$scratch/results.keep"  # the CPU runs below write tables there: restored at the end
 P="python3 benchmarks/cuda_precompile.py"
-# the CPU/CUDA agreement tests (FULL=1: the whole suite, for `gpu_session.sh tests`): their CPU halves run,
-# their CUDA halves fail here (no device)
-$P --pretend-cuda pytest -q -p no:cacheprovider tests $([ "${FULL:-0}" = 1 ] || echo "-k agree") > "$scratch/agree.log" 2>&1 || true
+# the CPU/CUDA agreement tests: their CPU halves run, their CUDA halves fail here (no device). The whole suite
+# (for `gpu_session.sh tests`) is out of reach: NVRTC spent over 17 min on one generic RK4-with-F kernel here.
+$P --pretend-cuda pytest -q -p no:cacheprovider tests -k agree > "$scratch/agree.log" 2>&1 || true
 grep cuda_precompile "$scratch/agree.log"
 $P script benchmarks/transfer.py --device cpu --sizes 8 --out "$scratch" | grep cuda_precompile
 $P script benchmarks/stokes.py --gpu --device cpu --sizes 8 --pt-seconds 1 | grep cuda_precompile
