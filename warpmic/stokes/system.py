@@ -466,8 +466,13 @@ class StokesSystem:
         xs = self.views(x) if not velocity_only else self._velocity_views(x)
         outs = self.views(out) if not velocity_only else self._velocity_views(out)
         ys = (self.views(y) if not velocity_only else self._velocity_views(y)) if y is not None else outs
-        p = xs[dim] if not velocity_only else (pressure if pressure is not None else self._zero_p())
         homogeneous = velocity_only and pressure is None and w == 0.0  # the multigrid's velocity block
+        if not velocity_only:
+            p = xs[dim]
+        elif pressure is not None:
+            p = pressure
+        else:  # the homogeneous kernel reads no pressure: no zero array for it
+            p = self.dummy if homogeneous else self._zero_p()
         for d in range(dim):
             a, b = K.tangential_axes(dim, d)
             tape.launch(
