@@ -11,6 +11,7 @@
 #   bash benchmarks/gpu_session.sh w5a [seconds] # session 5: GPU step (issue 17), sphere reference, mixed precision, APT
 #   bash benchmarks/gpu_session.sh w5b [seconds] # session 5: heat (1b/1c, stage cost, Busse), rheology, free surface
 #   bash benchmarks/gpu_session.sh w6a|w6b [s]   # session 6: the two calls of the lead's GPU run (see the parts)
+#   bash benchmarks/gpu_session.sh w8one [s]     # session 8: one call for issues 11, 13, 16 (heat, FSSA cost, sphere growth)
 #   bash benchmarks/gpu_session.sh w7 [s]        # session 7: FSSA cost, MPI tests on CUDA ranks (carry .gpu/mpi wheels)
 # Expects warp staged by .gpu/stage.sh (PYTHONPATH=$PWD:/tmp/site) and $OUT for the results; all
 # output goes to $OUT/session_<part>.log, tables to $OUT (at most 8 files come back per call).
@@ -124,6 +125,19 @@ case "${1:-}" in
     timeout $(( $(left) - 10 )) python benchmarks/free_surface.py --device cuda --part cost 2>&1 | tee -a "$LOG" | tail -8
     tar -C benchmarks/results -cf "$OUT/results_w7one.tar" $(cd benchmarks/results && ls | grep -E "(thermal|rheology|multisinker|vcycle_bytes|gpu_step|free_surface)_.*(NVIDIA|cuda)")
     ;;
+  w8one)  # session 8, one full call for the open issues 11 (heat), 13 (free surface), 16 (Stokes)
+    timeout 60 python benchmarks/thermal.py --device cuda --no-blankenbach --stage-cost 2>&1 | tee -a "$LOG" | tail -6
+    timeout 50 python benchmarks/multisinker.py --device cuda --sphere-sizes 32,64,128,256 --suffix _sphere_s8 2>&1 | tee -a "$LOG" | tail -8
+    timeout 80 python benchmarks/free_surface.py --device cuda --part cost --cost-sizes 64 128 256 2>&1 | tee -a "$LOG" | tail -8
+    timeout 90 python benchmarks/thermal.py --device cuda --cases 2a --cells 64,128 --continuation --steady 1e-3 --span 0.004 --max-seconds 35 \
+      --start-file benchmarks/results/thermal_2a_eulerian_cpu_float64_2026-12-16_64_T.npz --tag _gpu_from_eulerian 2>&1 | tee -a "$LOG" | tail -6
+    timeout 75 python benchmarks/thermal.py --device cuda --cases 1c --cells 128,256 --continuation --steady 1e-3 --max-seconds 28 \
+      --start-file benchmarks/results/thermal_1c_eulerian_cpu_float64_2026-12-16_128_T.npz --tag _gpu_from_eulerian 2>&1 | tee -a "$LOG" | tail -8
+    timeout 80 python benchmarks/thermal.py --device cuda --no-blankenbach --busse 32 --busse-start continuation --busse-span 0.15 \
+      --steady 1e-3 --max-seconds 60 --tag _gpu --busse-start-file benchmarks/results/thermal_busse1a_eulerian_cpu_float64_2026-12-16_24_T.npz 2>&1 | tee -a "$LOG" | tail -6
+    timeout $(( $(left) - 10 )) python benchmarks/free_surface.py --device cuda --part case2 --cells 84 240 --dt-cap 50 --wall-limit $(( $(left) - 30 )) 2>&1 | tee -a "$LOG" | tail -8
+    tar -C benchmarks/results -cf "$OUT/results_w8one.tar" $(cd benchmarks/results && ls | grep -E "(thermal|multisinker|free_surface)_.*(NVIDIA|cuda)")
+    ;;
   w7)  # session 7, appended to a call: FSSA cost (issue 13) and the MPI tests on CUDA ranks sharing the one GPU (issues 14/15)
     timeout 90 python benchmarks/free_surface.py --device cuda --part cost 2>&1 | tee -a "$LOG" | tail -8
     if ls .gpu/mpi/*.whl >/dev/null 2>&1; then
@@ -138,7 +152,7 @@ case "${1:-}" in
     timeout "$LIMIT" python -m pytest -q -p no:cacheprovider tests -k "cuda" 2>&1 | tee -a "$LOG" | tail -15
     ;;
   *)
-    echo "usage: $0 a|stages|b|c|all|w4a|w4b|w5a|w5b|w6a|w6b|w7|w7one|tests [seconds]" >&2; exit 2
+    echo "usage: $0 a|stages|b|c|all|w4a|w4b|w5a|w5b|w6a|w6b|w7|w7one|w8one|tests [seconds]" >&2; exit 2
     ;;
 esac
 echo "part ${1:-} done in $(( $(date +%s) - start )) s; CUDA modules compiled on this machine so far: $(compiled_here)" | tee -a "$LOG"
