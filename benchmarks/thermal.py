@@ -330,15 +330,20 @@ def eulerian(args, meta, case: str, sizes: list[int]) -> list[dict]:
     stem = str(Path(args.results) / f"thermal_{case}_eulerian_cpu_{args.dtype}_{meta['date'][:10]}{args.tag}")
     ref = load_scene("thermal_convection").CASES[case]
     dt = args.eulerian_dt if args.eulerian_dt is not None else (0.04 if case == "busse1a" else (0.2 if ref["gamma"] else 0.5) / ref["rayleigh"] ** 0.5)
+    previous = None  # the last grid's EulerianConvection (--eulerian-continuation)
     for n in sizes:
         start = time.perf_counter()
         first = args.eulerian_start_file if not rows and args.eulerian_start_file else None
-        e = EulerianConvection(case, n, amplitudes=args.busse_amplitudes, start=field_from_file(first) if first else None,
+        start_field = field_from_file(first) if first else None
+        if rows and args.eulerian_continuation:  # the coarser grid's steady T (multilinear)
+            start_field, first = previous.field(), f"the {rows[-1]['cells']} run's steady T"
+        e = EulerianConvection(case, n, amplitudes=args.busse_amplitudes, start=start_field,
                                advection=args.eulerian_advection, centres=args.eulerian_centres,
-                               refactor_every=args.eulerian_refactor)
+                               refactor_every=args.eulerian_refactor, order=args.eulerian_order)
         row = {"case": case, "cells": "x".join(map(str, e.grid.cells)), "nz": n,
-               "start": Path(first).name if first else "published", "advection": e.advection,
-               "centres": e.centres}
+               "start": (first if rows and args.eulerian_continuation else Path(first).name) if first else "published",
+               "advection": e.advection,
+               "centres": e.centres, "order": e.order}
         if case == "busse1a":
             row["initial_amplitudes"] = "x".join(f"{a:g}" for a in args.busse_amplitudes)
         row.update(e.run(dt=dt, max_steps=args.eulerian_steps, tol=args.eulerian_tol, log=print))
@@ -348,6 +353,7 @@ def eulerian(args, meta, case: str, sizes: list[int]) -> list[dict]:
             row[key + "_error"] = row[key] / ref[key] - 1.0
         np.savez_compressed(f"{stem}_{n}_T.npz", T=e.T, **{"xyz"[a]: c for a, c in enumerate(e.coords)})
         rows.append(row)
+        previous = e
         print(f"eulerian {case} {row['cells']}: {row['steps']} steps to t = {row['time']:.3g} (steady {row['steady']}): "
               f"Nu {row['nusselt']:.4f} ({100 * row['nusselt_error']:+.2f} %), v_rms {row['vrms']:.3f} "
               f"({100 * row['vrms_error']:+.2f} %), a_y/a_x {row.get('ratio', math.nan):.3f}, {row['seconds']:.0f} s", flush=True)
@@ -371,6 +377,71 @@ def eulerian(args, meta, case: str, sizes: list[int]) -> list[dict]:
 
 CENTRE_VISCOSITIES = ("geometric", "arithmetic", "harmonic", "cell")
 
+# Finite-difference weights on a uniform grid (offset k in nodes → weight), by order of accuracy: the first
+# derivative f' ≈ Σ w_k f_{i+k} / h (2: error h² f‴/6; 4: −h⁴ f⁽⁵⁾/30), the second f'' ≈ Σ w_k f_{i+k} / h²
+# (2: h² f⁗/12; 4: −h⁴ f⁽⁶⁾/90), and a staggered value at the node between f_{i−1/2} and f_{i+1/2} from the
+# 2 or 4 nearest (order 2: the mean, error h² f''/8; order 4: the cubic through four, −3h⁴ f⁗/128).
+FIRST_DERIVATIVE = {2: {-1: -0.5, 1: 0.5}, 4: {-2: 1.0 / 12.0, -1: -2.0 / 3.0, 1: 2.0 / 3.0, 2: -1.0 / 12.0}}
+SECOND_DERIVATIVE = {2: {-1: 1.0, 0: -2.0, 1: 1.0},
+                     4: {-2: -1.0 / 12.0, -1: 4.0 / 3.0, 0: -2.5, 1: 4.0 / 3.0, 2: -1.0 / 12.0}}
+MIDPOINT = {2: (0.5, 0.5), 4: (-1.0 / 16.0, 9.0 / 16.0, 9.0 / 16.0, -1.0 / 16.0)}
+
+
+def faces_to_nodes(v: np.ndarray, axis: int, rigid, order: int = 2) -> np.ndarray:
+    """A staggered velocity component ``v`` (at the nodes along ``axis``, at the cell centres along the others)
+    to the basic nodes, by the weights ``MIDPOINT[order]`` along each other axis a, with ``order // 2`` ghost
+    values beyond each wall: mirrored (v even about a free-slip wall, ∂v/∂n = 0) or negated where ``rigid[a]``
+    (v odd about a no-slip wall, v = 0 there)."""
+    weights, g = MIDPOINT[order], order // 2
+    for a in range(v.ndim):
+        if a == axis:
+            continue
+        sign = -1.0 if rigid[a] else 1.0
+        m = v.shape[a]
+        v = np.concatenate([sign * np.take(v, range(g - 1, -1, -1), a), v,
+                            sign * np.take(v, range(m - 1, m - 1 - g, -1), a)], axis=a)
+        v = sum(w * np.take(v, range(k, k + m + 1), a) for k, w in enumerate(weights))
+    return v
+
+
+def advection_diffusion_operator(u: list[np.ndarray], spacing, order: int = 4):
+    """The steady operator L T = u·∇T − ∇²T on the basic nodes (the shape of ``u[0]``, the nodal velocity) as
+    a scipy CSC matrix, by the central weights ``FIRST_DERIVATIVE[order]`` and ``SECOND_DERIVATIVE[order]``
+    along each axis (spacing h_a). Rows of the interior nodes only (all but the first and last along the last
+    axis, the isothermal walls, whose rows are zero: the caller fixes T there). The nodes a wide stencil needs
+    beyond the box are ghosts: mirrored across the insulating sides (T even about a side, ∂T/∂n = 0), and
+    T_{−k} = 2 T_w − T_k across the isothermal walls (T − T_w odd about the wall: where v_n = 0 and T = T_w
+    along the wall, the equation itself gives ∂²T/∂n² = 0 there, so the odd extension is smooth to its third
+    derivative)."""
+    import scipy.sparse as sp
+
+    shape = u[0].shape
+    d, n = len(shape), int(np.prod(shape))
+    index = np.arange(n).reshape(shape)
+    interior = (slice(None),) * (d - 1) + (slice(1, -1),)
+    at = [c[interior].ravel() for c in np.indices(shape)]
+    row = index[interior].ravel()
+    rows, cols, vals = [], [], []
+    for axis, h in enumerate(spacing):
+        velocity = u[axis][interior].ravel()
+        last = shape[axis] - 1
+        for k in sorted(set(FIRST_DERIVATIVE[order]) | set(SECOND_DERIVATIVE[order])):
+            c = velocity * (FIRST_DERIVATIVE[order].get(k, 0.0) / h) - SECOND_DERIVATIVE[order].get(k, 0.0) / h**2
+            j = at[axis] + k
+            reflected = np.where(j < 0, -j, np.where(j > last, 2 * last - j, j))
+            if axis < d - 1:  # insulating side: the mirrored node
+                terms = [(reflected, c)]
+            else:  # isothermal wall: 2 T_w − T_(mirrored node)
+                outside = (j < 0) | (j > last)
+                terms = [(reflected, np.where(outside, -c, c)), (np.where(j < 0, 0, last), np.where(outside, 2.0 * c, 0.0))]
+            for target, coefficient in terms:
+                where = list(at)
+                where[axis] = target
+                rows.append(row)
+                cols.append(index[tuple(where)])
+                vals.append(coefficient)
+    return sp.csc_matrix((np.concatenate(vals), (np.concatenate(rows), np.concatenate(cols))), shape=(n, n))
+
 
 class EulerianConvection:
     """An Eulerian reference for the scene's convection cases without markers: the same grid and Stokes
@@ -393,14 +464,28 @@ class EulerianConvection:
     equations whatever Δt, so Δt is large and the run stops when max|T¹ − T⁰|/Δt < ``tol``, a test the
     marker noise of a MIC run does not allow. Its Nu, v_rms (and, in 3D, the cross-roll ratio) are what the
     MIC runs of the same grid tend to: a check on them that shares only the Stokes operator, and a start for
-    them (``--busse-start eulerian``, ``--busse-start-file``)."""
+    them (``--busse-start eulerian``, ``--busse-start-file``).
+
+    ``order=4`` (2D; ``--eulerian-order 4``): the temperature equation by fourth-order central differences,
+    v·∇T with ``FIRST_DERIVATIVE[4]`` and ∇²T with ``SECOND_DERIVATIVE[4]`` (five points along each axis,
+    :func:`advection_diffusion_operator`: ghost nodes mirrored across the insulating sides and odd about
+    the isothermal walls), v from the faces to the nodes by the cubic through the four nearest
+    (:func:`faces_to_nodes`). Stokes, η, the buoyancy and the diagnostics stay the second-order ones of the
+    scene, so the values converge at order 2 with the Stokes part's constant, which is small: the order-2
+    temperature scheme's dispersive error h² v T‴/6 in the hot, fast, low-viscosity lower boundary layer of
+    2a (cell Péclet |v| h/κ up to ≈ 30 at 64²) is what put its 64² v_rms 2.9 % low."""
 
     def __init__(self, case: str, cells: int, *, amplitudes=(0.2, 0.2), start=None, advection: str = "nodal",
-                 centres: str = "geometric", refactor_every: int = 1) -> None:
+                 centres: str = "geometric", refactor_every: int = 1, order: int = 2) -> None:
         from warpmic.stokes.system import StokesSystem
 
         if advection not in ("nodal", "flux"):
             raise ValueError(f"advection must be 'nodal' or 'flux', got {advection!r}")
+        if order not in (2, 4):
+            raise ValueError(f"order must be 2 or 4, got {order!r}")
+        if order == 4 and advection != "nodal":
+            raise ValueError("order 4 is the nodal v·∇T (advection='nodal')")
+        self.order = order
         if centres not in CENTRE_VISCOSITIES:
             raise ValueError(f"centres must be one of {CENTRE_VISCOSITIES}, got {centres!r}")
         self.advection, self.centres = advection, centres
@@ -413,6 +498,8 @@ class EulerianConvection:
         shape = tuple(max(1, round(cells * e)) for e in self.extent)
         self.grid = grid = wm.Grid(cells=shape, extent=self.extent, device="cpu", dtype=np.float64)
         self.dim = d = grid.dim
+        if order == 4 and d != 2:
+            raise ValueError("the fourth-order temperature scheme (order=4) is 2D only")
         self.coords = grid.coordinates("nodes")
         mesh = np.meshgrid(*self.coords, indexing="ij")
         if start is not None:
@@ -501,6 +588,8 @@ class EulerianConvection:
 
     def _nodal(self, v: np.ndarray, axis: int) -> np.ndarray:
         """A face component averaged to the basic nodes along the axes where it sits at centres."""
+        if self.order == 4:
+            return faces_to_nodes(v, axis, self.rigid, order=4)
         for a in range(self.dim):
             if a == axis:
                 continue
@@ -509,18 +598,12 @@ class EulerianConvection:
             v = 0.5 * (np.take(v, range(v.shape[a] - 1), a) + np.take(v, range(1, v.shape[a]), a))
         return v
 
-    def step(self, dt: float) -> None:
+    def _second_order_operator(self, u, index, inner, rows, cols, vals):
+        """The order-2 matrix of a step (``advection``: v·∇T with nodal v, or ∇·(vT)), added to the entries
+        ``rows, cols, vals`` (the 1/Δt diagonal and the wall rows)."""
         import scipy.sparse as sp
-        import scipy.sparse.linalg as spla
 
-        self.faces = faces = self.velocity()
-        u = [self._nodal(v, a) for a, v in enumerate(faces)]
-        shape, d = self.T.shape, self.dim
-        n = self.T.size
-        index = np.arange(n).reshape(shape)
-        inner = np.zeros(shape, bool)
-        inner[..., 1:-1] = True
-        rows, cols, vals = [index.ravel()], [index.ravel()], [np.where(inner, 1.0 / dt, 1.0).ravel()]
+        shape, d, n = self.T.shape, self.dim, self.T.size
         for axis, h in enumerate(self.grid.spacing):
             for sign in (-1, 1):
                 neighbour = np.roll(index, -sign, axis)
@@ -541,7 +624,23 @@ class EulerianConvection:
                 rows += [index[inner], index[inner]]
                 cols += [neighbour[inner], index[inner]]
                 vals += [coefficient[inner], diagonal[inner]]
-        A = sp.csc_matrix((np.concatenate(vals), (np.concatenate(rows), np.concatenate(cols))), shape=(n, n))
+        return sp.csc_matrix((np.concatenate(vals), (np.concatenate(rows), np.concatenate(cols))), shape=(n, n))
+
+    def step(self, dt: float) -> None:
+        import scipy.sparse as sp
+        import scipy.sparse.linalg as spla
+
+        self.faces = faces = self.velocity()
+        u = [self._nodal(v, a) for a, v in enumerate(faces)]
+        shape = self.T.shape
+        index = np.arange(self.T.size).reshape(shape)
+        inner = np.zeros(shape, bool)
+        inner[..., 1:-1] = True
+        rows, cols, vals = [index.ravel()], [index.ravel()], [np.where(inner, 1.0 / dt, 1.0).ravel()]
+        if self.order == 4:
+            A = advection_diffusion_operator(u, self.grid.spacing, order=4) + sp.diags(vals[0], format="csc")
+        else:
+            A = self._second_order_operator(u, index, inner, rows, cols, vals)
         new = spla.spsolve(A, np.where(inner, self.T / dt, self.T).ravel()).reshape(shape)
         self.change = float(np.abs(new - self.T).max() / dt)
         self.T = new
@@ -772,6 +871,10 @@ def main(argv=None) -> None:
     parser.add_argument("--eulerian-start-file", default="", help="start the first Eulerian grid from this *_T.npz")
     parser.add_argument("--eulerian-advection", default="nodal", choices=("nodal", "flux"),
                         help="v·∇T with nodal v (default) or the conservative ∇·(vT) (EulerianConvection)")
+    parser.add_argument("--eulerian-continuation", action="store_true",
+                        help="start each finer Eulerian grid from the coarser one's steady T")
+    parser.add_argument("--eulerian-order", type=int, default=2, choices=(2, 4),
+                        help="order of the temperature scheme (4: fourth-order central v·∇T and ∇²T, 2D; EulerianConvection)")
     parser.add_argument("--eulerian-refactor", type=int, default=1,
                         help="2a: factorise the Stokes matrix every so many steps, GMRES preconditioned by it between")
     parser.add_argument("--eulerian-centres", default="geometric", choices=CENTRE_VISCOSITIES,
