@@ -351,6 +351,8 @@ def eulerian(args, meta, case: str, sizes: list[int]) -> list[dict]:
         for key in ("nusselt", "vrms"):
             row[key + "_reference"] = ref[key]
             row[key + "_error"] = row[key] / ref[key] - 1.0
+        for key in ("nusselt_fourth", "nusselt_fourth_bottom"):
+            row[key + "_error"] = row[key] / ref["nusselt"] - 1.0
         np.savez_compressed(f"{stem}_{n}_T.npz", T=e.T, **{"xyz"[a]: c for a, c in enumerate(e.coords)})
         rows.append(row)
         previous = e
@@ -668,7 +670,11 @@ class EulerianConvection:
         lw[[0, -1]] = 0.5
         out = {"nusselt": float(-(w * (T[..., -1] - T[..., -2])).sum() / hz),
                "nusselt_bottom": float(-(w * (T[..., 1] - T[..., 0])).sum() / hz),
-               "nusselt_volume": float(1.0 + (lw * layers).sum() / lw.sum()), "vrms": vrms}
+               "nusselt_volume": float(1.0 + (lw * layers).sum() / lw.sum()), "vrms": vrms,
+               # the fourth-order wall gradient, −∂T/∂z = (8 (T_1 − T_w) − (T_2 − T_w)) / (6 h) into the fluid
+               # (the five-point derivative of the odd extension about the wall: order 4 where ∂²T/∂z² = 0 there)
+               "nusselt_fourth": float((w * (8.0 * (T[..., -2] - T[..., -1]) - (T[..., -3] - T[..., -1]))).sum() / (6.0 * hz)),
+               "nusselt_fourth_bottom": float(-(w * (8.0 * (T[..., 1] - T[..., 0]) - (T[..., 2] - T[..., 0]))).sum() / (6.0 * hz))}
         if d == 3:
             x, y, _ = self.coords
             mid = T[:, :, T.shape[2] // 2]

@@ -122,3 +122,18 @@ def test_blankenbach_2a_fourth_order_reference_within_two_percent_at_32(bench):
     assert r["steady"], r
     nu, vrms = r["nusselt"] / 10.0660 - 1.0, r["vrms"] / 480.4334 - 1.0
     assert abs(nu) < 0.025 and abs(vrms) < 0.01, (nu, vrms)
+
+
+def test_fourth_order_wall_nusselt_number_against_the_exact_gradient(bench):
+    # T = 1 − y + A sin(πy)(1 + cos πx): T − T_w is odd about both walls and even about the sides, and the mean of
+    # −∂T/∂y over the top is 1 + Aπ, over the bottom 1 − Aπ. The fourth-order gradient (8 (T_1 − T_w) − (T_2 − T_w)) / 6h
+    # errs by ≈ h⁴ Aπ⁵/30 ≈ 1.6e-5 at 16², the scene's two-point (T_1 − T_w)/h by ≈ h² Aπ³/6 ≈ 2e-3. Catches a wrong
+    # weight, an offset row or the bottom's sign.
+    e = bench.EulerianConvection("1a", 16)
+    x, y = np.meshgrid(*e.coords, indexing="ij")
+    A = 0.1
+    e.T = 1.0 - y + A * np.sin(np.pi * y) * (1.0 + np.cos(np.pi * x))
+    d = e.diagnostics()
+    exact = 1.0 + A * np.pi
+    assert abs(d["nusselt_fourth"] - exact) < 5e-5 and abs(d["nusselt_fourth_bottom"] - (1.0 - A * np.pi)) < 5e-5, d
+    assert 1e-3 < abs(d["nusselt"] - exact) < 4e-3, d  # the two-point formula: second order
