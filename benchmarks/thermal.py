@@ -92,6 +92,14 @@ def richardson(coarse: float, fine: float, order: float, ratio: float = 2.0) -> 
     return fine + (fine - coarse) / (ratio**order - 1.0)
 
 
+def richardson_two_term(h: tuple[float, float, float], x: tuple[float, float, float]) -> float:
+    """X of X_h = X + a h² + b h⁴ through three grids (the limit where two error terms of known orders 2 and 4
+    add: ``EulerianConvection(order=4)``, whose temperature scheme is fourth order and its Stokes part and wall
+    Nu second): the solution of the 3 × 3 system [1, h_i², h_i⁴] (X, a, b) = X_i."""
+    A = np.array([[1.0, hi**2, hi**4] for hi in h])
+    return float(np.linalg.solve(A, np.asarray(x, dtype=np.float64))[0])
+
+
 def self_order(h: tuple[float, float, float], x: tuple[float, float, float]) -> float:
     """The order p of three grids h1 > h2 > h3 alone: (X2 − X1) / (X3 − X2) = (h1^p − h2^p) / (h2^p − h3^p)
     (p = log2 of the difference ratio when h halves), by bisection on p in (0.1, 8); nan without a root."""
@@ -793,6 +801,9 @@ def blob(args, meta) -> dict:
     return out
 
 
+SUMMARY_KEYS = ("nusselt", "vrms", "nusselt_fourth")  # nusselt_fourth: Eulerian rows since session 8
+
+
 def summary(args, meta) -> list[dict]:
     """One table of result files (``--summary a.csv,b.csv``: rows of ``--eulerian`` and Blankenbach MIC runs),
     grouped by method (``eulerian`` for the marker-free reference, ``mic``) and case, sorted by grid: errors,
@@ -807,30 +818,37 @@ def summary(args, meta) -> list[dict]:
             for r in csv.DictReader(line for line in f if not line.startswith("#")):
                 cells = int(str(r.get("nz") or r["cells"]).split("x")[-1])
                 method = "eulerian" if "eulerian" in Path(path).name and "from_eulerian" not in Path(path).name else "mic"
+                if method == "eulerian" and r.get("order", "2") == "4":
+                    method = "eulerian-o4"  # the fourth-order temperature scheme (--eulerian-order 4)
                 case = r["case"]
                 row = {"method": method, "case": case, "cells": cells, "source": Path(path).name,
                        "steady": r.get("steady"), "steps": int(float(r["steps"])), "seconds": float(r["seconds"]),
                        "start": r.get("start", "")}
-                for key in ("nusselt", "vrms"):
+                for key in SUMMARY_KEYS:
+                    if r.get(key) in (None, ""):
+                        continue
                     row[key] = float(r[key])
-                    row[key + "_reference"] = ref[case][key]
-                    row[key + "_error"] = row[key] / ref[case][key] - 1.0
+                    row[key + "_reference"] = ref[case][key.replace("_fourth", "")]  # the wall gradient's is Nu's
+                    row[key + "_error"] = row[key] / row[key + "_reference"] - 1.0
                 rows.append(row)
     rows.sort(key=lambda r: (r["method"], r["case"], r["cells"]))
     for method, case in sorted({(r["method"], r["case"]) for r in rows}):
         mine = [r for r in rows if r["method"] == method and r["case"] == case]
         for a, b in zip(mine, mine[1:]):
             ratio = b["cells"] / a["cells"]
-            for key in ("nusselt", "vrms"):
+            for key in (k for k in SUMMARY_KEYS if k in a and k in b):
                 ea, eb = abs(a[key + "_error"]), abs(b[key + "_error"])
                 b[key + "_order"] = math.log(ea / eb) / math.log(ratio) if ea > 0 and eb > 0 else math.nan
                 b[key + "_richardson_error"] = richardson(a[key], b[key], 2.0, ratio) / b[key + "_reference"] - 1.0
         for a, b, c in zip(mine, mine[1:], mine[2:]):
-            for key in ("nusselt", "vrms"):
+            for key in (k for k in SUMMARY_KEYS if k in a and k in b and k in c):
                 p = self_order((1.0 / a["cells"], 1.0 / b["cells"], 1.0 / c["cells"]), (a[key], b[key], c[key]))
                 c[key + "_order_self"] = p
                 c[key + "_richardson_self_error"] = (richardson(b[key], c[key], p, c["cells"] / b["cells"]) / c[key + "_reference"]
                                                      - 1.0 if 0.5 < p < 4.0 else math.nan)
+                if method == "eulerian-o4":  # X + a h² + b h⁴ through the three grids
+                    h = (1.0 / a["cells"], 1.0 / b["cells"], 1.0 / c["cells"])
+                    c[key + "_richardson_24_error"] = richardson_two_term(h, (a[key], b[key], c[key])) / c[key + "_reference"] - 1.0
         for r in mine:
             r["case"] = f"{case} {method}"  # the plot's label
     stem = str(Path(args.results) / f"thermal_blankenbach_summary_{device_tag(meta)}_{args.dtype}_{meta['date'][:10]}{args.tag}")
@@ -839,7 +857,10 @@ def summary(args, meta) -> list[dict]:
     plot(stem + ".png", rows, meta)
     for r in rows:
         extra = "".join(f", {k} {r[k]:+.2f}" for k in ("nusselt_order", "vrms_order") if k in r) + "".join(
-            f", {k} {100 * r[k]:+.3f} %" for k in ("nusselt_richardson_error", "vrms_richardson_error") if k in r)
+            f", {k} {100 * r[k]:+.3f} %" for k in ("nusselt_richardson_error", "vrms_richardson_error", "nusselt_richardson_self_error",
+                                                   "vrms_richardson_self_error", "nusselt_richardson_24_error",
+                                                   "vrms_richardson_24_error", "nusselt_fourth_error",
+                                                   "nusselt_fourth_richardson_error", "nusselt_fourth_richardson_24_error") if k in r)
         print(f"{r['case']} {r['cells']}²: Nu {100 * r['nusselt_error']:+.3f} %, v_rms {100 * r['vrms_error']:+.3f} %{extra}")
     return rows
 

@@ -137,3 +137,13 @@ def test_fourth_order_wall_nusselt_number_against_the_exact_gradient(bench):
     exact = 1.0 + A * np.pi
     assert abs(d["nusselt_fourth"] - exact) < 5e-5 and abs(d["nusselt_fourth_bottom"] - (1.0 - A * np.pi)) < 5e-5, d
     assert 1e-3 < abs(d["nusselt"] - exact) < 4e-3, d  # the two-point formula: second order
+
+
+def test_two_term_richardson_recovers_the_limit_of_second_and_fourth_order_errors(bench):
+    # X_h = 2 + 3 h² − 40 h⁴ at h = 1/4, 1/6, 1/8: the three-grid fit returns 2 to rounding; the p = 2 extrapolation
+    # of the two finest leaves the h⁴ part's residue, −b h_f² h_c² = +40/(64·36) ≈ +0.0174 (by hand). Catches a wrong
+    # power or a row mix-up in the 3 × 3 system.
+    h = (1 / 4, 1 / 6, 1 / 8)
+    x = tuple(2 + 3 * s**2 - 40 * s**4 for s in h)
+    assert bench.richardson_two_term(h, x) == pytest.approx(2.0, abs=1e-12)
+    assert bench.richardson(x[1], x[2], 2.0, 8 / 6) - 2.0 == pytest.approx(40.0 / (64 * 36), rel=1e-9)
