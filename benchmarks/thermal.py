@@ -46,15 +46,18 @@ GPU (the lead's run, < 5 min together; ~18 ms a 2D step at 32²-128², latency-b
 benchmarks/results/):
 
     python3 benchmarks/thermal.py --device cuda --cases 1c --cells 128,256 --continuation --steady 1e-3 --max-seconds 40 \
-        --start-file benchmarks/results/thermal_1c_eulerian_cpu_float64_2026-12-16_128_T.npz --tag _gpu_from_eulerian
-    python3 benchmarks/thermal.py --device cuda --cases 2a --cells 128 --steady 1e-3 --max-seconds 40 \
-        --start-file benchmarks/results/thermal_2a_eulerian_cpu_float64_2026-12-16_64_T.npz --tag _gpu_from_eulerian
+        --start-file benchmarks/results/thermal_1c_eulerian_cpu_float64_2026-12-16_s8_order4_128_T.npz --tag _gpu_from_eulerian_o4
+    python3 benchmarks/thermal.py --device cuda --cases 2a --cells 64,128 --continuation --steady 1e-3 --span 0.004 --max-seconds 40 \
+        --start-file benchmarks/results/thermal_2a_eulerian_cpu_float64_2026-12-16_s8_order4_64_T.npz --tag _gpu_from_eulerian_o4
     python3 benchmarks/thermal.py --device cuda --no-blankenbach --stage-cost
     python3 benchmarks/thermal.py --device cuda --no-blankenbach --busse 24,32 --busse-start continuation --busse-span 0.15 \
         --steady 1e-3 --max-seconds 70 --tag _gpu \
         --busse-start-file benchmarks/results/thermal_busse1a_eulerian_cpu_float64_2026-12-16_24_T.npz
 
-(about 90 + 45 + 60 + 150 s; ``--busse 24,32,48`` adds 70 s at 48 cells, which will stop unsteady.)
+(about 90 + 90 + 60 + 150 s; ``--busse 24,32,48`` adds 70 s at 48 cells, which will stop unsteady. Since session 8 the
+2D runs start from the fourth-order Eulerian states (``--eulerian-order 4``), the nearer the references; CPU smoke runs of
+the same commands: ``--device cpu --cells 8,16 --max-steps 20`` (2a 74 s, 1c 31 s at load 9), ``--busse 4 --max-steps 5``
+(34 s), ``--stage-cost --cost-2d 16 --cost-3d 4 --cost-steps 1 --cost-warmup 1`` (17 s).)
 
 Earlier commands (published starts, long transients): ``--cases 1b,1c --cells 32,64,128 --continuation``,
 ``--cases 1a --cells 64 --courants 0.5,1,2,4`` (the dt part, ~75 s).
@@ -66,6 +69,20 @@ orders, Richardson; ``thermal_blankenbach_summary_*``); session 7's is built fro
 2a on the Eulerian reference: ``--eulerian-centres`` (η at the centres from the corners: geometric, arithmetic,
 harmonic, cell mean), ``--eulerian-advection flux`` (∇·(vT) instead of v·∇T), ``--eulerian-refactor 20`` (the
 LU every 20 steps, GMRES between; for 128²). ``--log-every 100``: window means of Nu and v_rms while a MIC run goes.
+
+``--eulerian-order 4`` (session 8): the reference's temperature equation by fourth-order central differences
+(:func:`advection_diffusion_operator`, :func:`faces_to_nodes`; Stokes, η and buoyancy unchanged); its rows add the
+fourth-order wall gradient ``nusselt_fourth`` (top) and ``nusselt_fourth_bottom``. ``--eulerian-continuation``: each
+finer grid from the coarser one's steady T. The session-8 table (CPU, ~15 min at load 9):
+
+    python3 benchmarks/thermal.py --no-blankenbach --eulerian 2a=32,48,64,96 --eulerian-order 4 --eulerian-continuation \
+        --eulerian-start-file benchmarks/results/thermal_2a_eulerian_cpu_float64_2026-12-16_64_T.npz --eulerian-tol 1e-4 \
+        --eulerian-refactor 20 --eulerian-steps 1000 --tag _s8_order4
+    python3 benchmarks/thermal.py --no-blankenbach --eulerian 1b=32,64,128 --eulerian 1c=32,64,128 --eulerian-order 4 \
+        --eulerian-continuation --tag _s8_order4
+
+and ``--summary <the CSVs>`` gathers it (method ``eulerian-o4``, with X + a h² + b h⁴ through three grids,
+:func:`richardson_two_term`, as ``*_richardson_24_error``).
 """
 
 from __future__ import annotations
