@@ -42,22 +42,24 @@ scene's grid and Stokes operator without markers, backward Euler on the nodes to
 takes thousands of steps of Δt ≈ 1e-5, Busse's t ≈ 5 at Δt ≈ 4e-4). CPU: 1c at 32²-128² in 2.5 min, Busse 1a at
 16-24 cells in 2-25 min (load 10-16).
 
-GPU (the lead's run, < 5 min together; ~18 ms a 2D step at 32²-128², latency-bound; the start files are in
-benchmarks/results/):
+GPU (the lead's run, < 5 min together with these timeouts, in priority order; ~18 ms a 2D step at 32²-128²,
+latency-bound; the start files are in benchmarks/results/):
 
-    python3 benchmarks/thermal.py --device cuda --cases 1c --cells 128,256 --continuation --steady 1e-3 --max-seconds 40 \
+    timeout 70 python3 benchmarks/thermal.py --device cuda --no-blankenbach --stage-cost
+    timeout 90 python3 benchmarks/thermal.py --device cuda --cases 2a --cells 64,128 --continuation --steady 1e-3 --span 0.004 \
+        --max-seconds 35 --start-file benchmarks/results/thermal_2a_eulerian_cpu_float64_2026-12-16_s8_order4_64_T.npz \
+        --tag _gpu_from_eulerian_o4
+    timeout 70 python3 benchmarks/thermal.py --device cuda --cases 1c --cells 128,256 --continuation --steady 1e-3 --max-seconds 25 \
         --start-file benchmarks/results/thermal_1c_eulerian_cpu_float64_2026-12-16_s8_order4_128_T.npz --tag _gpu_from_eulerian_o4
-    python3 benchmarks/thermal.py --device cuda --cases 2a --cells 64,128 --continuation --steady 1e-3 --span 0.004 --max-seconds 40 \
-        --start-file benchmarks/results/thermal_2a_eulerian_cpu_float64_2026-12-16_s8_order4_64_T.npz --tag _gpu_from_eulerian_o4
-    python3 benchmarks/thermal.py --device cuda --no-blankenbach --stage-cost
-    python3 benchmarks/thermal.py --device cuda --no-blankenbach --busse 24,32 --busse-start continuation --busse-span 0.15 \
-        --steady 1e-3 --max-seconds 70 --tag _gpu \
+    timeout 70 python3 benchmarks/thermal.py --device cuda --no-blankenbach --busse 32 --busse-start continuation --busse-span 0.15 \
+        --steady 1e-3 --max-seconds 55 --tag _gpu \
         --busse-start-file benchmarks/results/thermal_busse1a_eulerian_cpu_float64_2026-12-16_24_T.npz
 
-(about 90 + 90 + 60 + 150 s; ``--busse 24,32,48`` adds 70 s at 48 cells, which will stop unsteady. Since session 8 the
-2D runs start from the fourth-order Eulerian states (``--eulerian-order 4``), the nearer the references; CPU smoke runs of
-the same commands: ``--device cpu --cells 8,16 --max-steps 20`` (2a 74 s, 1c 31 s at load 9), ``--busse 4 --max-steps 5``
-(34 s), ``--stage-cost --cost-2d 16 --cost-3d 4 --cost-steps 1 --cost-warmup 1`` (17 s).)
+(70 + 90 + 70 + 70 s at most; a run stopped by ``--max-seconds`` is reported ``steady = False`` with its last window
+means. ``--busse 24,32`` adds 70 s at 24 cells. Since session 8 the 2D runs start from the fourth-order Eulerian states
+(``--eulerian-order 4``), the nearer the references. CPU smoke runs of the same commands: ``--device cpu --cells 8,16
+--max-steps 20`` (2a 74 s, 1c 31 s at load 9), ``--busse 4 --max-steps 5`` (34 s), ``--stage-cost --cost-2d 16 --cost-3d 4
+--cost-steps 1 --cost-warmup 1`` (17 s).)
 
 Earlier commands (published starts, long transients): ``--cases 1b,1c --cells 32,64,128 --continuation``,
 ``--cases 1a --cells 64 --courants 0.5,1,2,4`` (the dt part, ~75 s).
@@ -500,7 +502,8 @@ class EulerianConvection:
     (:func:`faces_to_nodes`). Stokes, η, the buoyancy and the diagnostics stay the second-order ones of the
     scene, so the values converge at order 2 with the Stokes part's constant, which is small: the order-2
     temperature scheme's dispersive error h² v T‴/6 in the hot, fast, low-viscosity lower boundary layer of
-    2a (cell Péclet |v| h/κ up to ≈ 30 at 64²) is what put its 64² v_rms 2.9 % low."""
+    2a (cell Péclet |v| h/κ up to 21 at 64², in the plume at the side wall; 14 along the bottom) is what put its 64²
+    v_rms 2.9 % low."""
 
     def __init__(self, case: str, cells: int, *, amplitudes=(0.2, 0.2), start=None, advection: str = "nodal",
                  centres: str = "geometric", refactor_every: int = 1, order: int = 2) -> None:
