@@ -42,19 +42,24 @@ scene's grid and Stokes operator without markers, backward Euler on the nodes to
 takes thousands of steps of Δt ≈ 1e-5, Busse's t ≈ 5 at Δt ≈ 4e-4). CPU: 1c at 32²-128² in 2.5 min, Busse 1a at
 16-24 cells in 2-25 min (load 10-16).
 
-GPU (the lead's run, < 5 min together; ~18 ms a 2D step at 32²-128², latency-bound; the start files are in
-benchmarks/results/):
+GPU (the lead's run, < 5 min together with these timeouts, in priority order; ~18 ms a 2D step at 32²-128²,
+latency-bound; the start files are in benchmarks/results/):
 
-    python3 benchmarks/thermal.py --device cuda --cases 1c --cells 128,256 --continuation --steady 1e-3 --max-seconds 40 \
-        --start-file benchmarks/results/thermal_1c_eulerian_cpu_float64_2026-12-16_128_T.npz --tag _gpu_from_eulerian
-    python3 benchmarks/thermal.py --device cuda --cases 2a --cells 128 --steady 1e-3 --max-seconds 40 \
-        --start-file benchmarks/results/thermal_2a_eulerian_cpu_float64_2026-12-16_64_T.npz --tag _gpu_from_eulerian
-    python3 benchmarks/thermal.py --device cuda --no-blankenbach --stage-cost
-    python3 benchmarks/thermal.py --device cuda --no-blankenbach --busse 24,32 --busse-start continuation --busse-span 0.15 \
-        --steady 1e-3 --max-seconds 70 --tag _gpu \
+    timeout 70 python3 benchmarks/thermal.py --device cuda --no-blankenbach --stage-cost
+    timeout 90 python3 benchmarks/thermal.py --device cuda --cases 2a --cells 64,128 --continuation --steady 1e-3 --span 0.004 \
+        --max-seconds 35 --start-file benchmarks/results/thermal_2a_eulerian_cpu_float64_2026-12-16_s8_order4_64_T.npz \
+        --tag _gpu_from_eulerian_o4
+    timeout 70 python3 benchmarks/thermal.py --device cuda --cases 1c --cells 128,256 --continuation --steady 1e-3 --max-seconds 25 \
+        --start-file benchmarks/results/thermal_1c_eulerian_cpu_float64_2026-12-16_s8_order4_128_T.npz --tag _gpu_from_eulerian_o4
+    timeout 70 python3 benchmarks/thermal.py --device cuda --no-blankenbach --busse 32 --busse-start continuation --busse-span 0.15 \
+        --steady 1e-3 --max-seconds 55 --tag _gpu \
         --busse-start-file benchmarks/results/thermal_busse1a_eulerian_cpu_float64_2026-12-16_24_T.npz
 
-(about 90 + 45 + 60 + 150 s; ``--busse 24,32,48`` adds 70 s at 48 cells, which will stop unsteady.)
+(70 + 90 + 70 + 70 s at most; a run stopped by ``--max-seconds`` is reported ``steady = False`` with its last window
+means. ``--busse 24,32`` adds 70 s at 24 cells. Since session 8 the 2D runs start from the fourth-order Eulerian states
+(``--eulerian-order 4``), the nearer the references. CPU smoke runs of the same commands: ``--device cpu --cells 8,16
+--max-steps 20`` (2a 74 s, 1c 31 s at load 9), ``--busse 4 --max-steps 5`` (34 s), ``--stage-cost --cost-2d 16 --cost-3d 4
+--cost-steps 1 --cost-warmup 1`` (17 s).)
 
 Earlier commands (published starts, long transients): ``--cases 1b,1c --cells 32,64,128 --continuation``,
 ``--cases 1a --cells 64 --courants 0.5,1,2,4`` (the dt part, ~75 s).
@@ -66,6 +71,20 @@ orders, Richardson; ``thermal_blankenbach_summary_*``); session 7's is built fro
 2a on the Eulerian reference: ``--eulerian-centres`` (η at the centres from the corners: geometric, arithmetic,
 harmonic, cell mean), ``--eulerian-advection flux`` (∇·(vT) instead of v·∇T), ``--eulerian-refactor 20`` (the
 LU every 20 steps, GMRES between; for 128²). ``--log-every 100``: window means of Nu and v_rms while a MIC run goes.
+
+``--eulerian-order 4`` (session 8): the reference's temperature equation by fourth-order central differences
+(:func:`advection_diffusion_operator`, :func:`faces_to_nodes`; Stokes, η and buoyancy unchanged); its rows add the
+fourth-order wall gradient ``nusselt_fourth`` (top) and ``nusselt_fourth_bottom``. ``--eulerian-continuation``: each
+finer grid from the coarser one's steady T. The session-8 table (CPU, ~15 min at load 9):
+
+    python3 benchmarks/thermal.py --no-blankenbach --eulerian 2a=32,48,64,96 --eulerian-order 4 --eulerian-continuation \
+        --eulerian-start-file benchmarks/results/thermal_2a_eulerian_cpu_float64_2026-12-16_64_T.npz --eulerian-tol 1e-4 \
+        --eulerian-refactor 20 --eulerian-steps 1000 --tag _s8_order4
+    python3 benchmarks/thermal.py --no-blankenbach --eulerian 1b=32,64,128 --eulerian 1c=32,64,128 --eulerian-order 4 \
+        --eulerian-continuation --tag _s8_order4
+
+and ``--summary <the CSVs>`` gathers it (method ``eulerian-o4``, with X + a h² + b h⁴ through three grids,
+:func:`richardson_two_term`, as ``*_richardson_24_error``).
 """
 
 from __future__ import annotations
@@ -90,6 +109,14 @@ RESULTS = ROOT / "benchmarks" / "results"
 def richardson(coarse: float, fine: float, order: float, ratio: float = 2.0) -> float:
     """X_R = X_f + (X_f − X_c) / (r^p − 1), r = h_c / h_f."""
     return fine + (fine - coarse) / (ratio**order - 1.0)
+
+
+def richardson_two_term(h: tuple[float, float, float], x: tuple[float, float, float]) -> float:
+    """X of X_h = X + a h² + b h⁴ through three grids (the limit where two error terms of known orders 2 and 4
+    add: ``EulerianConvection(order=4)``, whose temperature scheme is fourth order and its Stokes part and wall
+    Nu second): the solution of the 3 × 3 system [1, h_i², h_i⁴] (X, a, b) = X_i."""
+    A = np.array([[1.0, hi**2, hi**4] for hi in h])
+    return float(np.linalg.solve(A, np.asarray(x, dtype=np.float64))[0])
 
 
 def self_order(h: tuple[float, float, float], x: tuple[float, float, float]) -> float:
@@ -330,15 +357,20 @@ def eulerian(args, meta, case: str, sizes: list[int]) -> list[dict]:
     stem = str(Path(args.results) / f"thermal_{case}_eulerian_cpu_{args.dtype}_{meta['date'][:10]}{args.tag}")
     ref = load_scene("thermal_convection").CASES[case]
     dt = args.eulerian_dt if args.eulerian_dt is not None else (0.04 if case == "busse1a" else (0.2 if ref["gamma"] else 0.5) / ref["rayleigh"] ** 0.5)
+    previous = None  # the last grid's EulerianConvection (--eulerian-continuation)
     for n in sizes:
         start = time.perf_counter()
         first = args.eulerian_start_file if not rows and args.eulerian_start_file else None
-        e = EulerianConvection(case, n, amplitudes=args.busse_amplitudes, start=field_from_file(first) if first else None,
+        start_field = field_from_file(first) if first else None
+        if rows and args.eulerian_continuation:  # the coarser grid's steady T (multilinear)
+            start_field, first = previous.field(), f"the {rows[-1]['cells']} run's steady T"
+        e = EulerianConvection(case, n, amplitudes=args.busse_amplitudes, start=start_field,
                                advection=args.eulerian_advection, centres=args.eulerian_centres,
-                               refactor_every=args.eulerian_refactor)
+                               refactor_every=args.eulerian_refactor, order=args.eulerian_order)
         row = {"case": case, "cells": "x".join(map(str, e.grid.cells)), "nz": n,
-               "start": Path(first).name if first else "published", "advection": e.advection,
-               "centres": e.centres}
+               "start": (first if rows and args.eulerian_continuation else Path(first).name) if first else "published",
+               "advection": e.advection,
+               "centres": e.centres, "order": e.order}
         if case == "busse1a":
             row["initial_amplitudes"] = "x".join(f"{a:g}" for a in args.busse_amplitudes)
         row.update(e.run(dt=dt, max_steps=args.eulerian_steps, tol=args.eulerian_tol, log=print))
@@ -346,8 +378,11 @@ def eulerian(args, meta, case: str, sizes: list[int]) -> list[dict]:
         for key in ("nusselt", "vrms"):
             row[key + "_reference"] = ref[key]
             row[key + "_error"] = row[key] / ref[key] - 1.0
+        for key in ("nusselt_fourth", "nusselt_fourth_bottom"):
+            row[key + "_error"] = row[key] / ref["nusselt"] - 1.0
         np.savez_compressed(f"{stem}_{n}_T.npz", T=e.T, **{"xyz"[a]: c for a, c in enumerate(e.coords)})
         rows.append(row)
+        previous = e
         print(f"eulerian {case} {row['cells']}: {row['steps']} steps to t = {row['time']:.3g} (steady {row['steady']}): "
               f"Nu {row['nusselt']:.4f} ({100 * row['nusselt_error']:+.2f} %), v_rms {row['vrms']:.3f} "
               f"({100 * row['vrms_error']:+.2f} %), a_y/a_x {row.get('ratio', math.nan):.3f}, {row['seconds']:.0f} s", flush=True)
@@ -371,6 +406,71 @@ def eulerian(args, meta, case: str, sizes: list[int]) -> list[dict]:
 
 CENTRE_VISCOSITIES = ("geometric", "arithmetic", "harmonic", "cell")
 
+# Finite-difference weights on a uniform grid (offset k in nodes → weight), by order of accuracy: the first
+# derivative f' ≈ Σ w_k f_{i+k} / h (2: error h² f‴/6; 4: −h⁴ f⁽⁵⁾/30), the second f'' ≈ Σ w_k f_{i+k} / h²
+# (2: h² f⁗/12; 4: −h⁴ f⁽⁶⁾/90), and a staggered value at the node between f_{i−1/2} and f_{i+1/2} from the
+# 2 or 4 nearest (order 2: the mean, error h² f''/8; order 4: the cubic through four, −3h⁴ f⁗/128).
+FIRST_DERIVATIVE = {2: {-1: -0.5, 1: 0.5}, 4: {-2: 1.0 / 12.0, -1: -2.0 / 3.0, 1: 2.0 / 3.0, 2: -1.0 / 12.0}}
+SECOND_DERIVATIVE = {2: {-1: 1.0, 0: -2.0, 1: 1.0},
+                     4: {-2: -1.0 / 12.0, -1: 4.0 / 3.0, 0: -2.5, 1: 4.0 / 3.0, 2: -1.0 / 12.0}}
+MIDPOINT = {2: (0.5, 0.5), 4: (-1.0 / 16.0, 9.0 / 16.0, 9.0 / 16.0, -1.0 / 16.0)}
+
+
+def faces_to_nodes(v: np.ndarray, axis: int, rigid, order: int = 2) -> np.ndarray:
+    """A staggered velocity component ``v`` (at the nodes along ``axis``, at the cell centres along the others)
+    to the basic nodes, by the weights ``MIDPOINT[order]`` along each other axis a, with ``order // 2`` ghost
+    values beyond each wall: mirrored (v even about a free-slip wall, ∂v/∂n = 0) or negated where ``rigid[a]``
+    (v odd about a no-slip wall, v = 0 there)."""
+    weights, g = MIDPOINT[order], order // 2
+    for a in range(v.ndim):
+        if a == axis:
+            continue
+        sign = -1.0 if rigid[a] else 1.0
+        m = v.shape[a]
+        v = np.concatenate([sign * np.take(v, range(g - 1, -1, -1), a), v,
+                            sign * np.take(v, range(m - 1, m - 1 - g, -1), a)], axis=a)
+        v = sum(w * np.take(v, range(k, k + m + 1), a) for k, w in enumerate(weights))
+    return v
+
+
+def advection_diffusion_operator(u: list[np.ndarray], spacing, order: int = 4):
+    """The steady operator L T = u·∇T − ∇²T on the basic nodes (the shape of ``u[0]``, the nodal velocity) as
+    a scipy CSC matrix, by the central weights ``FIRST_DERIVATIVE[order]`` and ``SECOND_DERIVATIVE[order]``
+    along each axis (spacing h_a). Rows of the interior nodes only (all but the first and last along the last
+    axis, the isothermal walls, whose rows are zero: the caller fixes T there). The nodes a wide stencil needs
+    beyond the box are ghosts: mirrored across the insulating sides (T even about a side, ∂T/∂n = 0), and
+    T_{−k} = 2 T_w − T_k across the isothermal walls (T − T_w odd about the wall: where v_n = 0 and T = T_w
+    along the wall, the equation itself gives ∂²T/∂n² = 0 there, so the odd extension is smooth to its third
+    derivative)."""
+    import scipy.sparse as sp
+
+    shape = u[0].shape
+    d, n = len(shape), int(np.prod(shape))
+    index = np.arange(n).reshape(shape)
+    interior = (slice(None),) * (d - 1) + (slice(1, -1),)
+    at = [c[interior].ravel() for c in np.indices(shape)]
+    row = index[interior].ravel()
+    rows, cols, vals = [], [], []
+    for axis, h in enumerate(spacing):
+        velocity = u[axis][interior].ravel()
+        last = shape[axis] - 1
+        for k in sorted(set(FIRST_DERIVATIVE[order]) | set(SECOND_DERIVATIVE[order])):
+            c = velocity * (FIRST_DERIVATIVE[order].get(k, 0.0) / h) - SECOND_DERIVATIVE[order].get(k, 0.0) / h**2
+            j = at[axis] + k
+            reflected = np.where(j < 0, -j, np.where(j > last, 2 * last - j, j))
+            if axis < d - 1:  # insulating side: the mirrored node
+                terms = [(reflected, c)]
+            else:  # isothermal wall: 2 T_w − T_(mirrored node)
+                outside = (j < 0) | (j > last)
+                terms = [(reflected, np.where(outside, -c, c)), (np.where(j < 0, 0, last), np.where(outside, 2.0 * c, 0.0))]
+            for target, coefficient in terms:
+                where = list(at)
+                where[axis] = target
+                rows.append(row)
+                cols.append(index[tuple(where)])
+                vals.append(coefficient)
+    return sp.csc_matrix((np.concatenate(vals), (np.concatenate(rows), np.concatenate(cols))), shape=(n, n))
+
 
 class EulerianConvection:
     """An Eulerian reference for the scene's convection cases without markers: the same grid and Stokes
@@ -393,14 +493,29 @@ class EulerianConvection:
     equations whatever Δt, so Δt is large and the run stops when max|T¹ − T⁰|/Δt < ``tol``, a test the
     marker noise of a MIC run does not allow. Its Nu, v_rms (and, in 3D, the cross-roll ratio) are what the
     MIC runs of the same grid tend to: a check on them that shares only the Stokes operator, and a start for
-    them (``--busse-start eulerian``, ``--busse-start-file``)."""
+    them (``--busse-start eulerian``, ``--busse-start-file``).
+
+    ``order=4`` (2D; ``--eulerian-order 4``): the temperature equation by fourth-order central differences,
+    v·∇T with ``FIRST_DERIVATIVE[4]`` and ∇²T with ``SECOND_DERIVATIVE[4]`` (five points along each axis,
+    :func:`advection_diffusion_operator`: ghost nodes mirrored across the insulating sides and odd about
+    the isothermal walls), v from the faces to the nodes by the cubic through the four nearest
+    (:func:`faces_to_nodes`). Stokes, η, the buoyancy and the diagnostics stay the second-order ones of the
+    scene, so the values converge at order 2 with the Stokes part's constant, which is small: the order-2
+    temperature scheme's dispersive error h² v T‴/6 in the hot, fast, low-viscosity lower boundary layer of
+    2a (cell Péclet |v| h/κ up to 21 at 64², in the plume at the side wall; 14 along the bottom) is what put its 64²
+    v_rms 2.9 % low."""
 
     def __init__(self, case: str, cells: int, *, amplitudes=(0.2, 0.2), start=None, advection: str = "nodal",
-                 centres: str = "geometric", refactor_every: int = 1) -> None:
+                 centres: str = "geometric", refactor_every: int = 1, order: int = 2) -> None:
         from warpmic.stokes.system import StokesSystem
 
         if advection not in ("nodal", "flux"):
             raise ValueError(f"advection must be 'nodal' or 'flux', got {advection!r}")
+        if order not in (2, 4):
+            raise ValueError(f"order must be 2 or 4, got {order!r}")
+        if order == 4 and advection != "nodal":
+            raise ValueError("order 4 is the nodal v·∇T (advection='nodal')")
+        self.order = order
         if centres not in CENTRE_VISCOSITIES:
             raise ValueError(f"centres must be one of {CENTRE_VISCOSITIES}, got {centres!r}")
         self.advection, self.centres = advection, centres
@@ -413,6 +528,8 @@ class EulerianConvection:
         shape = tuple(max(1, round(cells * e)) for e in self.extent)
         self.grid = grid = wm.Grid(cells=shape, extent=self.extent, device="cpu", dtype=np.float64)
         self.dim = d = grid.dim
+        if order == 4 and d != 2:
+            raise ValueError("the fourth-order temperature scheme (order=4) is 2D only")
         self.coords = grid.coordinates("nodes")
         mesh = np.meshgrid(*self.coords, indexing="ij")
         if start is not None:
@@ -501,6 +618,8 @@ class EulerianConvection:
 
     def _nodal(self, v: np.ndarray, axis: int) -> np.ndarray:
         """A face component averaged to the basic nodes along the axes where it sits at centres."""
+        if self.order == 4:
+            return faces_to_nodes(v, axis, self.rigid, order=4)
         for a in range(self.dim):
             if a == axis:
                 continue
@@ -509,18 +628,12 @@ class EulerianConvection:
             v = 0.5 * (np.take(v, range(v.shape[a] - 1), a) + np.take(v, range(1, v.shape[a]), a))
         return v
 
-    def step(self, dt: float) -> None:
+    def _second_order_operator(self, u, index, inner, rows, cols, vals):
+        """The order-2 matrix of a step (``advection``: v·∇T with nodal v, or ∇·(vT)), added to the entries
+        ``rows, cols, vals`` (the 1/Δt diagonal and the wall rows)."""
         import scipy.sparse as sp
-        import scipy.sparse.linalg as spla
 
-        self.faces = faces = self.velocity()
-        u = [self._nodal(v, a) for a, v in enumerate(faces)]
-        shape, d = self.T.shape, self.dim
-        n = self.T.size
-        index = np.arange(n).reshape(shape)
-        inner = np.zeros(shape, bool)
-        inner[..., 1:-1] = True
-        rows, cols, vals = [index.ravel()], [index.ravel()], [np.where(inner, 1.0 / dt, 1.0).ravel()]
+        shape, d, n = self.T.shape, self.dim, self.T.size
         for axis, h in enumerate(self.grid.spacing):
             for sign in (-1, 1):
                 neighbour = np.roll(index, -sign, axis)
@@ -541,7 +654,23 @@ class EulerianConvection:
                 rows += [index[inner], index[inner]]
                 cols += [neighbour[inner], index[inner]]
                 vals += [coefficient[inner], diagonal[inner]]
-        A = sp.csc_matrix((np.concatenate(vals), (np.concatenate(rows), np.concatenate(cols))), shape=(n, n))
+        return sp.csc_matrix((np.concatenate(vals), (np.concatenate(rows), np.concatenate(cols))), shape=(n, n))
+
+    def step(self, dt: float) -> None:
+        import scipy.sparse as sp
+        import scipy.sparse.linalg as spla
+
+        self.faces = faces = self.velocity()
+        u = [self._nodal(v, a) for a, v in enumerate(faces)]
+        shape = self.T.shape
+        index = np.arange(self.T.size).reshape(shape)
+        inner = np.zeros(shape, bool)
+        inner[..., 1:-1] = True
+        rows, cols, vals = [index.ravel()], [index.ravel()], [np.where(inner, 1.0 / dt, 1.0).ravel()]
+        if self.order == 4:
+            A = advection_diffusion_operator(u, self.grid.spacing, order=4) + sp.diags(vals[0], format="csc")
+        else:
+            A = self._second_order_operator(u, index, inner, rows, cols, vals)
         new = spla.spsolve(A, np.where(inner, self.T / dt, self.T).ravel()).reshape(shape)
         self.change = float(np.abs(new - self.T).max() / dt)
         self.T = new
@@ -569,7 +698,11 @@ class EulerianConvection:
         lw[[0, -1]] = 0.5
         out = {"nusselt": float(-(w * (T[..., -1] - T[..., -2])).sum() / hz),
                "nusselt_bottom": float(-(w * (T[..., 1] - T[..., 0])).sum() / hz),
-               "nusselt_volume": float(1.0 + (lw * layers).sum() / lw.sum()), "vrms": vrms}
+               "nusselt_volume": float(1.0 + (lw * layers).sum() / lw.sum()), "vrms": vrms,
+               # the fourth-order wall gradient, −∂T/∂z = (8 (T_1 − T_w) − (T_2 − T_w)) / (6 h) into the fluid
+               # (the five-point derivative of the odd extension about the wall: order 4 where ∂²T/∂z² = 0 there)
+               "nusselt_fourth": float((w * (8.0 * (T[..., -2] - T[..., -1]) - (T[..., -3] - T[..., -1]))).sum() / (6.0 * hz)),
+               "nusselt_fourth_bottom": float(-(w * (8.0 * (T[..., 1] - T[..., 0]) - (T[..., 2] - T[..., 0]))).sum() / (6.0 * hz))}
         if d == 3:
             x, y, _ = self.coords
             mid = T[:, :, T.shape[2] // 2]
@@ -688,6 +821,9 @@ def blob(args, meta) -> dict:
     return out
 
 
+SUMMARY_KEYS = ("nusselt", "vrms", "nusselt_fourth")  # nusselt_fourth: Eulerian rows since session 8
+
+
 def summary(args, meta) -> list[dict]:
     """One table of result files (``--summary a.csv,b.csv``: rows of ``--eulerian`` and Blankenbach MIC runs),
     grouped by method (``eulerian`` for the marker-free reference, ``mic``) and case, sorted by grid: errors,
@@ -702,30 +838,37 @@ def summary(args, meta) -> list[dict]:
             for r in csv.DictReader(line for line in f if not line.startswith("#")):
                 cells = int(str(r.get("nz") or r["cells"]).split("x")[-1])
                 method = "eulerian" if "eulerian" in Path(path).name and "from_eulerian" not in Path(path).name else "mic"
+                if method == "eulerian" and r.get("order", "2") == "4":
+                    method = "eulerian-o4"  # the fourth-order temperature scheme (--eulerian-order 4)
                 case = r["case"]
                 row = {"method": method, "case": case, "cells": cells, "source": Path(path).name,
                        "steady": r.get("steady"), "steps": int(float(r["steps"])), "seconds": float(r["seconds"]),
                        "start": r.get("start", "")}
-                for key in ("nusselt", "vrms"):
+                for key in SUMMARY_KEYS:
+                    if r.get(key) in (None, ""):
+                        continue
                     row[key] = float(r[key])
-                    row[key + "_reference"] = ref[case][key]
-                    row[key + "_error"] = row[key] / ref[case][key] - 1.0
+                    row[key + "_reference"] = ref[case][key.replace("_fourth", "")]  # the wall gradient's is Nu's
+                    row[key + "_error"] = row[key] / row[key + "_reference"] - 1.0
                 rows.append(row)
     rows.sort(key=lambda r: (r["method"], r["case"], r["cells"]))
     for method, case in sorted({(r["method"], r["case"]) for r in rows}):
         mine = [r for r in rows if r["method"] == method and r["case"] == case]
         for a, b in zip(mine, mine[1:]):
             ratio = b["cells"] / a["cells"]
-            for key in ("nusselt", "vrms"):
+            for key in (k for k in SUMMARY_KEYS if k in a and k in b):
                 ea, eb = abs(a[key + "_error"]), abs(b[key + "_error"])
                 b[key + "_order"] = math.log(ea / eb) / math.log(ratio) if ea > 0 and eb > 0 else math.nan
                 b[key + "_richardson_error"] = richardson(a[key], b[key], 2.0, ratio) / b[key + "_reference"] - 1.0
         for a, b, c in zip(mine, mine[1:], mine[2:]):
-            for key in ("nusselt", "vrms"):
+            for key in (k for k in SUMMARY_KEYS if k in a and k in b and k in c):
                 p = self_order((1.0 / a["cells"], 1.0 / b["cells"], 1.0 / c["cells"]), (a[key], b[key], c[key]))
                 c[key + "_order_self"] = p
                 c[key + "_richardson_self_error"] = (richardson(b[key], c[key], p, c["cells"] / b["cells"]) / c[key + "_reference"]
                                                      - 1.0 if 0.5 < p < 4.0 else math.nan)
+                if method == "eulerian-o4":  # X + a h² + b h⁴ through the three grids
+                    h = (1.0 / a["cells"], 1.0 / b["cells"], 1.0 / c["cells"])
+                    c[key + "_richardson_24_error"] = richardson_two_term(h, (a[key], b[key], c[key])) / c[key + "_reference"] - 1.0
         for r in mine:
             r["case"] = f"{case} {method}"  # the plot's label
     stem = str(Path(args.results) / f"thermal_blankenbach_summary_{device_tag(meta)}_{args.dtype}_{meta['date'][:10]}{args.tag}")
@@ -734,7 +877,10 @@ def summary(args, meta) -> list[dict]:
     plot(stem + ".png", rows, meta)
     for r in rows:
         extra = "".join(f", {k} {r[k]:+.2f}" for k in ("nusselt_order", "vrms_order") if k in r) + "".join(
-            f", {k} {100 * r[k]:+.3f} %" for k in ("nusselt_richardson_error", "vrms_richardson_error") if k in r)
+            f", {k} {100 * r[k]:+.3f} %" for k in ("nusselt_richardson_error", "vrms_richardson_error", "nusselt_richardson_self_error",
+                                                   "vrms_richardson_self_error", "nusselt_richardson_24_error",
+                                                   "vrms_richardson_24_error", "nusselt_fourth_error",
+                                                   "nusselt_fourth_richardson_error", "nusselt_fourth_richardson_24_error") if k in r)
         print(f"{r['case']} {r['cells']}²: Nu {100 * r['nusselt_error']:+.3f} %, v_rms {100 * r['vrms_error']:+.3f} %{extra}")
     return rows
 
@@ -772,6 +918,10 @@ def main(argv=None) -> None:
     parser.add_argument("--eulerian-start-file", default="", help="start the first Eulerian grid from this *_T.npz")
     parser.add_argument("--eulerian-advection", default="nodal", choices=("nodal", "flux"),
                         help="v·∇T with nodal v (default) or the conservative ∇·(vT) (EulerianConvection)")
+    parser.add_argument("--eulerian-continuation", action="store_true",
+                        help="start each finer Eulerian grid from the coarser one's steady T")
+    parser.add_argument("--eulerian-order", type=int, default=2, choices=(2, 4),
+                        help="order of the temperature scheme (4: fourth-order central v·∇T and ∇²T, 2D; EulerianConvection)")
     parser.add_argument("--eulerian-refactor", type=int, default=1,
                         help="2a: factorise the Stokes matrix every so many steps, GMRES preconditioned by it between")
     parser.add_argument("--eulerian-centres", default="geometric", choices=CENTRE_VISCOSITIES,
