@@ -487,12 +487,14 @@ def fssa_cost(device, *, quick: bool, sizes: list[int] | None = None, repeats: i
         rho = {at: wm.GridField.from_function(grid, density, at=at) for at in ("vx", "vy")}
         krylov = _krylov_clock()
         cases = {}
-        for theta in (None, 0.5):
+        # the plain solve, FSSA θ = 0.5 as the solver does it (the lumped Schur diagonal and the FSSA
+        # translation mode, warpmic.stokes.fssa_schur), and FSSA with the lumped diagonal alone (before session 8)
+        for key, theta, mode in ((None, None, True), (0.5, 0.5, True), ("0.5 lumped", 0.5, False)):
             fssa = None if theta is None else wm.FSSA(theta=theta, dt=wp.full(1, 10 * KYR, dtype=grid.scalar, device=device))
             solver = wm.StokesSolver(grid, gravity=(0.0, -10.0), bc={"bottom": "no_slip"}, method="multigrid", rtol=1e-8,
-                                    precision=precision)
+                                    precision=precision, schur_fssa=mode)
             solver.solve(eta, density=rho, fssa=fssa)  # build the hierarchy, compile
-            cases[theta] = (solver, fssa, [], [], [], [])
+            cases[key] = (solver, fssa, [], [], [], [])
         for _ in range(repeats):  # interleaved, so a change of the shared machine's load hits both alike
             for theta, (solver, fssa, times, iterations, residuals, krylov_times) in cases.items():
                 wp.synchronize_device(device)
@@ -505,14 +507,19 @@ def fssa_cost(device, *, quick: bool, sizes: list[int] | None = None, repeats: i
                 iterations.append(solution.iterations)
                 residuals.append(float(solution.residual))
         krylov.restore()
-        for theta, (solver, fssa, times, iterations, residuals, krylov_times) in cases.items():
-            rows.append({"cells": f"{n}x{n}", "fssa": theta or 0.0, "iterations": int(np.median(iterations)),
+        for key, (solver, fssa, times, iterations, residuals, krylov_times) in cases.items():
+            theta = None if key is None else 0.5
+            rows.append({"cells": f"{n}x{n}", "fssa": theta or 0.0, "schur": "lumped" if key == "0.5 lumped" else "lumped+mode",
+                         "iterations": int(np.median(iterations)),
                          "seconds": float(np.median(times)), "seconds_min": float(np.min(times)),
                          "krylov_seconds_min": float(np.min(krylov_times)) if krylov.wrapped else None,
                          "setup_seconds_min": float(np.min(np.array(times) - np.array(krylov_times))) if krylov.wrapped else None,
                          "repeats": repeats, "residual": max(residuals)})
-            print(f"cost {rows[-1]['cells']} θ = {theta}: {rows[-1]['iterations']} iterations, {rows[-1]['seconds']:.3f} s")
-        plain, stabilised = rows[-2], rows[-1]
+            print(f"cost {rows[-1]['cells']} θ = {theta} ({rows[-1]['schur']}): {rows[-1]['iterations']} iterations, "
+                  f"{rows[-1]['seconds']:.3f} s")
+        plain, stabilised, lumped = rows[-3], rows[-2], rows[-1]
+        lumped["iterations_ratio"] = lumped["iterations"] / plain["iterations"]
+        lumped["seconds_min_ratio"] = lumped["seconds_min"] / plain["seconds_min"]
         stabilised["iterations_ratio"] = stabilised["iterations"] / plain["iterations"]
         stabilised["seconds_ratio"] = stabilised["seconds"] / plain["seconds"]
         stabilised["seconds_min_ratio"] = stabilised["seconds_min"] / plain["seconds_min"]
@@ -524,7 +531,8 @@ def fssa_cost(device, *, quick: bool, sizes: list[int] | None = None, repeats: i
                                                                 / stabilised["iterations_ratio"])
             plain.update(krylov_seconds_min_ratio=1.0, krylov_seconds_per_iteration_ratio=1.0)
         plain.update(iterations_ratio=1.0, seconds_ratio=1.0, seconds_min_ratio=1.0, seconds_per_iteration_ratio=1.0)
-        print(f"cost {plain['cells']}: FSSA iterations x{stabilised['iterations_ratio']:.2f}, time x{stabilised['seconds_ratio']:.2f} "
+        print(f"cost {plain['cells']}: FSSA iterations x{stabilised['iterations_ratio']:.2f} (lumped diagonal alone "
+              f"x{lumped['iterations_ratio']:.2f}), time x{stabilised['seconds_ratio']:.2f} "
               f"(fastest of {repeats}: x{stabilised['seconds_min_ratio']:.2f}), "
               f"time per iteration x{stabilised['seconds_per_iteration_ratio']:.3f}"
               + (f"; the Krylov loop alone x{stabilised['krylov_seconds_min_ratio']:.2f} "
@@ -532,14 +540,99 @@ def fssa_cost(device, *, quick: bool, sizes: list[int] | None = None, repeats: i
     meta = {**_common.metadata(device), "dtype": "float64", "part": "cost", "contrast": 1e6, "rtol": 1e-8, "precision": precision,
             "multigrid": "StokesSolver(method='multigrid') defaults", "timing": "median and fastest of the repeats, after a warm-up solve"}
     _common.write_table(_stem("cost" + ("" if sizes == [50] else "_" + "_".join(str(n) for n in sizes))
-                                  + ("" if precision == "working" else "_" + precision), meta), rows, meta)
+                                  + ("" if precision == "working" else "_" + precision), meta), rows, meta,
+                        fieldnames=list(dict.fromkeys(k for row in rows for k in row)))
+
+
+def schur_study(device, *, quick: bool, sizes: list[int] | None = None, spectrum_size: int | None = None) -> None:
+    """FGMRES iterations of the drunken-sailor column (as ``cost``) without FSSA and with FSSA θ ∈ {0.5, 1} at
+    Δt ∈ {1, 10, 100} kyr, the Schur scaling the lumped diagonal alone or with the FSSA translation mode
+    (:mod:`warpmic.stokes.fssa_schur`), on n × n cells (``--cost-sizes``, default 64 96 128; ``--quick``: 32);
+    and (``--spectrum-size`` n, default 32 where n ≤ 48 is asked; 0: none) the smallest eigenvalues of the
+    lumped-preconditioned Schur complement Ŝ⁻¹ S, S = C − D A⁻¹ G from the assembled operator (scipy, exact A⁻¹),
+    with the mode's correction and without, and the overlap of the first eigenvector with z."""
+    sizes = sizes or ([32] if quick else [64, 96, 128])
+    viscosity, density = _column()
+    rows, spectra = [], []
+    for n in sizes:
+        grid = wm.Grid(cells=(n, n), extent=(500e3, 600e3), device=device)
+        eta = {at: wm.GridField.from_function(grid, viscosity, at=at) for at in ("centers", "nodes")}
+        rho = {at: wm.GridField.from_function(grid, density, at=at) for at in ("vx", "vy")}
+        plain = None
+        for theta, dt_kyr in [(None, 0.0)] + [(t, d) for t in (0.5, 1.0) for d in (1.0, 10.0, 100.0)]:
+            row = {"cells": f"{n}x{n}", "fssa": theta or 0.0, "dt_kyr": dt_kyr}
+            for mode in ((True,) if theta is None else (False, True)):
+                fssa = None if theta is None else wm.FSSA(theta=theta, dt=dt_kyr * KYR)
+                solver = wm.StokesSolver(grid, gravity=(0.0, -10.0), bc={"bottom": "no_slip"}, method="multigrid",
+                                        rtol=1e-8, schur_fssa=mode)
+                solution = solver.solve(eta, density=rho, fssa=fssa)
+                key = "iterations_mode" if mode and theta is not None else "iterations_lumped"
+                row[key] = solution.iterations
+                translation = solver.preconditioner._fssa_mode
+                if translation is not None:
+                    row["E"] = translation.energy
+            plain = row["iterations_lumped"] if theta is None else plain
+            if theta is not None:
+                row["increase_lumped"] = row["iterations_lumped"] / plain - 1.0
+                row["increase_mode"] = row["iterations_mode"] / plain - 1.0
+            rows.append(row)
+            print(f"schur {row['cells']} θ = {theta} Δt = {dt_kyr:g} kyr: lumped {row['iterations_lumped']}"
+                  + (f", with the mode {row['iterations_mode']} ({100 * row['increase_mode']:+.0f} % against "
+                     f"{100 * row['increase_lumped']:+.0f} %)" if theta is not None else ""), flush=True)
+    if spectrum_size is None:
+        spectrum_size = 32 if min(sizes) <= 48 else 0
+    if spectrum_size:
+        spectra = _schur_spectrum(device, spectrum_size, viscosity, density)
+    meta = {**_common.metadata(device), "dtype": "float64", "part": "schur", "contrast": 1e6, "rtol": 1e-8,
+            "multigrid": "StokesSolver(method='multigrid') defaults; schur_fssa False (lumped) / True (mode)",
+            "spectrum": spectra}
+    _common.write_table(_stem("schur_" + "_".join(str(n) for n in sizes), meta), rows, meta,
+                        fieldnames=list(dict.fromkeys(k for row in rows for k in row)))
+
+
+def _schur_spectrum(device, n: int, viscosity, density) -> list[dict]:
+    """The smallest eigenvalues of Ŝ⁻¹ S and (Ŝ⁻¹ + z zᵀ/E) S at n × n (``schur_study``)."""
+    import scipy.sparse.linalg as spla
+    from warpmic.stokes.assembly import assemble
+
+    grid = wm.Grid(cells=(n, n), extent=(500e3, 600e3), device=device)
+    eta = {at: wm.GridField.from_function(grid, viscosity, at=at) for at in ("centers", "nodes")}
+    rho = {at: wm.GridField.from_function(grid, density, at=at) for at in ("vx", "vy")}
+    out = []
+    for theta, dt_kyr in ((None, 0.0), (0.5, 10.0), (1.0, 100.0)):
+        fssa = None if theta is None else wm.FSSA(theta=theta, dt=dt_kyr * KYR)
+        solver = wm.StokesSolver(grid, gravity=(0.0, -10.0), bc={"bottom": "no_slip"}, method="multigrid", rtol=1e-8)
+        solver.solve(eta, density=rho, fssa=fssa)
+        system, pre = solver.system, solver.preconditioner
+        K = assemble(system).tocsc()
+        nv = system.velocity_size
+        A, G, D, C = K[:nv, :nv], K[:nv, nv:], K[nv:, :nv], K[nv:, nv:]
+        S = C.toarray() - D @ spla.splu(A).solve(G.toarray())
+        lumped = pre.schur_inv.numpy().astype(np.float64).ravel()
+        entry = {"cells": f"{n}x{n}", "fssa": theta or 0.0, "dt_kyr": dt_kyr}
+        M = lumped[:, None] * S
+        values, vectors = np.linalg.eig(M)
+        order = np.argsort(np.abs(values))  # [0]: the constant pressure (the closed box's null space)
+        entry["smallest_lumped"] = [round(float(v), 4) for v in values[order[1:5]].real]
+        if pre._fssa_mode is not None:
+            z = pre._fssa_mode.z.numpy().astype(np.float64).ravel()
+            corrected = np.linalg.eigvals(M + np.outer(z, z @ S) / (z @ S @ z))
+            entry["smallest_mode"] = [round(float(v), 4) for v in np.sort_complex(corrected)[1:5].real]
+            ones = np.ones_like(z) / np.sqrt(z.size)
+            v = vectors[:, order[1]].real
+            zc, vc = z - (z @ ones) * ones, v - (v @ ones) * ones  # modulo the constant
+            entry["first_eigenvector_overlap_with_z"] = round(float(abs(vc @ zc) / np.linalg.norm(vc) / np.linalg.norm(zc)), 4)
+        print(f"schur spectrum {entry}")
+        out.append(entry)
+    return out
 
 
 def main() -> None:
     parser = argparse.ArgumentParser(description=__doc__.split("\n\n")[0])
     parser.add_argument("--device", default="cpu")
     parser.add_argument("--quick", action="store_true", help="small grids, short runs (CPU-sized)")
-    parser.add_argument("--part", choices=("sailor", "relaxation", "cost", "case2", "case2-summary", "modes", "modes-report"), action="append",
+    parser.add_argument("--part", choices=("sailor", "relaxation", "cost", "schur", "case2", "case2-summary", "modes", "modes-report"),
+                        action="append",
                         help="which part (repeatable; default all)")
     parser.add_argument("--until", type=float, default=None, help="drunken sailor: model time [Myr] of the 10 kyr cases")
     parser.add_argument("--control-until", type=float, default=None,
@@ -557,6 +650,8 @@ def main() -> None:
                         help="case 2: stop each run after this many seconds of wall time and write what it reached")
     parser.add_argument("--cost-sizes", type=int, nargs="+", default=None,
                         help="cost: cells n (an n x n grid) per size (default 64 128; --quick 32)")
+    parser.add_argument("--spectrum-size", type=int, default=None,
+                        help="schur: the n x n grid of the assembled Schur spectra (default 32 if a size ≤ 48 is asked; 0: none)")
     parser.add_argument("--repeats", type=int, default=3, help="cost: timed solves per case (default 3)")
     parser.add_argument("--cost-precision", choices=("working", "mixed"), default="working",
                         help="cost: the multigrid's precision (mixed: the V-cycle in float32; files named _mixed)")
@@ -575,6 +670,8 @@ def main() -> None:
         case2_summary(device)
     if "cost" in parts:
         fssa_cost(device, quick=args.quick, sizes=args.cost_sizes, repeats=args.repeats, precision=args.cost_precision)
+    if "schur" in parts:
+        schur_study(device, quick=args.quick, sizes=args.cost_sizes, spectrum_size=args.spectrum_size)
     if "sailor" in parts:
         sailor(device, quick=args.quick, until_myr=args.until, surfaces=tuple(args.surface or ("sticky_air", "free")),
                control_until_myr=args.control_until, air_viscosity=args.air_viscosity,

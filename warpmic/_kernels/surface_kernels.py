@@ -559,3 +559,57 @@ for _scalar in SCALARS:
         surface_kernels(_dim, _scalar)
         surface_flow_kernels(_dim, _scalar)
         cut_cell_kernels(_dim, _scalar)
+
+
+class TranslationModeKernels(NamedTuple):
+    """The FSSA translation mode of the Schur preconditioner (:mod:`warpmic.stokes.fssa_schur`)."""
+
+    mode: wp.Kernel
+    add: wp.Kernel
+
+
+@functools.cache
+def translation_mode_kernels(dim: int, scalar: type) -> TranslationModeKernels:
+    """``mode``: z(c) = ½ (ρ_d(c) + ρ_d(c + e_d)) at each cell c, ρ_d the FSSA density at the v_d nodes (one
+    more node than cells along d), the cell's density between its two faces along d (indices in range by
+    construction: c_d ≤ cells_d − 1, so c + e_d ≤ cells_d).
+    ``add``: out[i] += z[i] · c[0] · e_inv[0] (flat arrays; c, e_inv 1-element device arrays)."""
+    array = wp.array(dtype=scalar, ndim=dim)
+    flat = wp.array(dtype=scalar)
+    half = scalar(0.5)
+
+    if dim == 2:
+
+        @wp.kernel(module="unique", enable_backward=False)
+        def mode2(rho: array, d: int, out: array):
+            i, j = wp.tid()
+            up = rho[i, j]
+            if d == 0:
+                up = rho[i + 1, j]
+            else:
+                up = rho[i, j + 1]
+            out[i, j] = half * (rho[i, j] + up)
+
+        mode = mode2
+    else:
+
+        @wp.kernel(module="unique", enable_backward=False)
+        def mode3(rho: array, d: int, out: array):
+            i, j, k = wp.tid()
+            up = rho[i, j, k]
+            if d == 0:
+                up = rho[i + 1, j, k]
+            elif d == 1:
+                up = rho[i, j + 1, k]
+            else:
+                up = rho[i, j, k + 1]
+            out[i, j, k] = half * (rho[i, j, k] + up)
+
+        mode = mode3
+
+    @wp.kernel(module="unique", enable_backward=False)
+    def add(z: flat, c: flat, e_inv: flat, out: flat):
+        i = wp.tid()
+        out[i] = out[i] + z[i] * c[0] * e_inv[0]
+
+    return TranslationModeKernels(mode, add)

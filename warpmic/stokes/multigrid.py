@@ -112,6 +112,7 @@ from . import _tape as tape
 from .krylov import correct, givens
 from .graph import chebyshev_coefficients, chebyshev_smooth
 from . import fused as fused_sweeps
+from . import fssa_schur
 from .assembly import velocity_block
 from .system import StokesSystem, shear_location
 
@@ -350,13 +351,17 @@ class MultigridPreconditioner:
     schur = "lumped"  # class defaults, for subclasses that build their levels without this __init__
     schur_cycles = 4  # (the distributed preconditioner of warpmic.parallel)
     _bfbt = None
+    schur_fssa = False  # the FSSA translation mode (.fssa_schur; issue 13): set by __init__, None until a refresh
+    _fssa_mode = None
 
     def __init__(self, system: StokesSystem, *, smoothing_steps: int = 4, coarsest_size: int = 1500,
                  max_levels: int = 20, eigen_iterations: int = 20, viscosity_mean: str = "arithmetic",
                  cycle: str = "V", chebyshev_interval: tuple[float, float] = (0.05, 1.15),
                  inner_iterations: int | None = None, smoothing_growth: int = 1, deflate: bool | str = "auto",
                  use_cuda_graph: bool = True, precision: str = "working", fused: bool = False,
-                 reuse_tolerance: float = 0.1, schur: str = "lumped", schur_cycles: int = 4) -> None:
+                 reuse_tolerance: float = 0.1, schur: str = "lumped", schur_cycles: int = 4,
+                 schur_fssa: bool = True) -> None:
+        self.schur_fssa = bool(schur_fssa)  # with FSSA on: the lumped Ŝ⁻¹ plus its translation mode (.fssa_schur)
         if schur not in SCHUR:
             raise ValueError(f"schur must be one of {SCHUR}, got {schur!r}")
         self.schur = schur
@@ -384,7 +389,7 @@ class MultigridPreconditioner:
                 self._system32, smoothing_steps=smoothing_steps, coarsest_size=coarsest_size, max_levels=max_levels,
                 eigen_iterations=eigen_iterations, viscosity_mean=viscosity_mean, cycle=cycle,
                 chebyshev_interval=chebyshev_interval, inner_iterations=1, smoothing_growth=smoothing_growth,
-                deflate=False, use_cuda_graph=False, fused=fused)
+                deflate=False, use_cuda_graph=False, fused=fused, schur_fssa=False)
             max_levels = 1
         self.system = system
         self.reuse_tolerance = float(reuse_tolerance)
@@ -536,8 +541,9 @@ class MultigridPreconditioner:
                 self.deflation_setups += 1
         else:
             self._deflation = None
+        self._fssa_mode = fssa_schur.refresh_mode(self)  # None without FSSA (issue 13)
         self._tape = None  # the recorded launches carry this refresh's Chebyshev coefficients
-        baked = (self.deflation_setups, self._deflation is None)
+        baked = (self.deflation_setups, self._deflation is None, self._fssa_mode is None)
         if not self._device_coefficients or baked != self._baked:  # graphs holding these launches: captured again
             self._graph = None
             self.generation = getattr(self, "generation", 0) + 1
@@ -799,6 +805,8 @@ class MultigridPreconditioner:
         else:
             tape.launch(K.vector_kernels(sc).scale_into, dim=p_in.shape[0], inputs=[p_in, self.schur_inv.flatten(), p_out],
                         device=system.grid.device)
+            if self._fssa_mode is not None:  # FSSA: c = zᵀ r_p, added below (.fssa_schur)
+                self._fssa_mode.measure(p_in)
         # b = r_u − G p̂: the momentum rows of F_0 at zero velocity are −G p̂
         system._launch(self._zero_velocity(), 0.0, 1.0, self.input[:nv], 1.0, top.b, velocity_only=True, pressure=system.views(self.output)[dim])
         if self.inner_iterations <= 1:
@@ -807,6 +815,8 @@ class MultigridPreconditioner:
             tape.run(lambda: wp.copy(out_v, top.x))
         else:
             self._inner_cg(self.output[:nv])
+        if self._fssa_mode is not None:  # FSSA's translation mode: p̂ += z c / E, v += u c / E (.fssa_schur)
+            self._fssa_mode.add(p_out, self.output[:nv])
 
     def _inner_cg(self, x: wp.array) -> None:
         """``inner_iterations`` steps of conjugate gradients on A x = b (b = levels[0].b), V-cycle
@@ -1025,7 +1035,7 @@ def default_restart(size: int, itemsize: int, *, flexible: bool = False, budget_
 
 _PRECONDITIONER_OPTIONS = ("smoothing_steps", "coarsest_size", "viscosity_mean", "cycle", "chebyshev_interval",
                            "eigen_iterations", "inner_iterations", "smoothing_growth", "deflate", "use_cuda_graph",
-                           "precision", "fused", "reuse_tolerance", "schur", "schur_cycles")
+                           "precision", "fused", "reuse_tolerance", "schur", "schur_cycles", "schur_fssa")
 
 
 def preconditioner_options(options: dict) -> dict:

@@ -1,0 +1,155 @@
+"""The FSSA translation mode: a rank-one correction of the lumped Schur scaling (issue 13).
+
+With the free-surface stabilisation the momentum rows carry θΔt g_d (v·∇ρ_d). A rigid translation w
+of the whole domain, with the pressure p = −θΔt g_d w ρ, then nearly balances every interior row:
+the FSSA term of a uniform vertical velocity is θΔt g_d w ∂ρ_d/∂x_d at the v_d nodes, the pressure
+gradient of the cell density
+
+    z(c) = ½ (ρ_d(c) + ρ_d(c + e_d))    (the density between the cell's two faces along gravity)
+
+is the same central difference (ρ_d(n + e_d) − ρ_d(n − e_d)) / 2h_d, and a translation has no viscous
+stress; only the walls, which hold the translation, resist it. So the Schur complement
+S = C − D A⁻¹ G is small along z, much smaller than the lumped diagonal Ŝ says, and the more so the
+larger θΔt: the preconditioned Schur complement Ŝ⁻¹ S has one outlying eigenvalue, 0.069 at 32²
+(θ = 0.5, Δt = 10 kyr, drunken-sailor column at a 1e6 contrast), 0.065 at 64², 0.004 at θ = 1,
+Δt = 100 kyr, its eigenvector z (the rest of the spectrum, [0.19, 1.5], is that of the solve without
+FSSA), and FGMRES stalls a few iterations on it (benchmarks/free_surface.py ``--part schur``).
+
+The correction adds that mode exactly (an additive coarse space of one vector) in the block upper
+triangular preconditioner P = [[Â, G], [0, Ŝ]] of :mod:`.multigrid`:
+
+    c = zᵀ r_p,   p̂ = Ŝ⁻¹ r_p + z c / E,   v̂ = Â⁻¹ (r_u − G Ŝ⁻¹ r_p) + u c / E,
+    E = zᵀ S z,   u = −A⁻¹ G z,
+
+so the mode's velocity u is the exact response to its pressure, not one more V-cycle's (one V-cycle
+on G z alone leaves a residual 6.5 times G z at 32²: it is a force at the surface whose response is
+the whole domain's translation). u, and E = (K (u, z))_p · z, are computed at each refresh by
+``STEPS`` steps of conjugate gradients preconditioned by the velocity solve (the V-cycle, deflated
+where the multigrid deflates; 2 steps: E within 0.6 % at 32²). Measured (``--part schur``): at 32²,
+exact A⁻¹ (scipy), the corrected spectrum is that of the solve without FSSA ([0.19, 1.5]) and
+FGMRES takes 14 iterations as without FSSA (17-19 with the lumped diagonal alone); E within a factor
+of two is enough. With the multigrid the remaining increase at large θΔt is the V-cycle's
+(benchmarks/results/README.md, session 8). Off (``schur_fssa=False``), or without FSSA, the
+preconditioner is bit for bit the plain one.
+"""
+
+from __future__ import annotations
+
+import math
+
+import numpy as np
+import warp as wp
+
+from .._kernels import stokes_kernels as K
+from .._kernels.surface_kernels import translation_mode_kernels
+from . import _tape as tape
+
+__all__ = ["TranslationMode", "refresh_mode", "STEPS"]
+
+STEPS = 2
+"""Conjugate-gradient steps (V-cycle preconditioned) for u and E at each refresh (module doc)."""
+
+
+class TranslationMode:
+    """z, u, E⁻¹ and their buffers for one multigrid preconditioner (module doc); :meth:`measure` and
+    :meth:`add` are device only (capturable): one dot product, one axpy on each block."""
+
+    def __init__(self, preconditioner, *, steps: int | None = None) -> None:
+        system = preconditioner.system
+        grid = system.grid
+        sc, dev = grid.scalar, grid.device
+        self.preconditioner = preconditioner
+        self.steps = int(STEPS if steps is None else steps)
+        self.z = grid.zeros("centers")
+        """The translation mode's pressure [kg/m³] at the cells (z(c), module doc)."""
+        self.c = wp.zeros(1, dtype=sc, device=dev)  # zᵀ r of the application
+        self.e_inv = wp.zeros(1, dtype=sc, device=dev)  # 1 / E (0: no correction)
+        self.energy = 0.0
+        """E = zᵀ S z of the last refresh (host float)."""
+        self.history: list[float] = []
+        """‖b − A u‖ after each CG step of the last refresh (b = −G z)."""
+        self._x = system.zeros()
+        self._y = system.zeros()
+        n = system.velocity_size
+        self._b, self._u = wp.zeros(n, dtype=sc, device=dev), wp.zeros(n, dtype=sc, device=dev)
+
+    def setup(self) -> None:
+        """z from the FSSA density of the component along which gravity is strongest, u and E (module doc);
+        one host read (E)."""
+        pre = self.preconditioner
+        system, top = pre.system, pre.levels[0]
+        grid, dim, sc = system.grid, system.dim, system.grid.scalar
+        dev = grid.device
+        self.history.clear()
+        enabled = [d for d in range(dim) if system.fssa[d].enabled]
+        d = max(enabled, key=lambda k: abs(float(system.fssa[k].gravity)))
+        kernels = translation_mode_kernels(dim, sc)
+        wp.launch(kernels.mode, dim=system.shapes[dim], inputs=[system.fssa_density[d], d, self.z], device=dev)
+        nv = system.velocity_size
+        z = self.z.flatten()
+        zero = pre._zero_velocity()
+        # b = −G z: the momentum rows of F_0 at zero velocity and pressure z
+        system._launch(zero, 0.0, 1.0, zero, 0.0, self._b, velocity_only=True, pressure=self.z)
+        self._velocity(pre, top, nv, sc, dev)
+        wp.copy(self._x[:nv], self._u)
+        wp.copy(self._x[nv:], z)
+        system.apply(self._x, self._y, self._y, 1.0, 0.0)  # y = K (u, z): (≈ 0, S z)
+        energy = float(np.dot(z.numpy().astype(np.float64), self._y[nv:].numpy().astype(np.float64)))
+        self.energy = energy
+        self.e_inv.fill_(1.0 / energy if math.isfinite(energy) and energy != 0.0 else 0.0)
+
+    def _velocity(self, pre, top, nv: int, sc, dev) -> None:
+        """u ≈ A⁻¹ b by ``steps`` conjugate-gradient steps preconditioned by the velocity solve (V-cycle)."""
+        u, b = self._u, self._b
+        if not hasattr(self, "_r"):
+            self._r, self._p, self._q = (wp.zeros(nv, dtype=sc, device=dev) for _ in range(3))
+        r, p, q = self._r, self._p, self._q
+        axpby = K.vector_kernels(sc).axpby
+        dot = lambda a, c: float(wp.utils.array_inner(a, c))  # noqa: E731  (setup only: host reads are fine)
+        u.zero_()
+        wp.copy(r, b)
+        rho = 0.0
+        for k in range(self.steps):
+            wp.copy(top.b, r)
+            pre._velocity_solve()  # top.x = V r
+            rho_new = dot(r, top.x)
+            if k == 0:
+                wp.copy(p, top.x)
+            else:
+                wp.launch(axpby, dim=nv, inputs=[sc(1.0), top.x, sc(rho_new / rho), p, p], device=dev)
+            rho = rho_new
+            top.apply_A(p, q)
+            pq = dot(p, q)
+            if not (pq != 0.0 and math.isfinite(pq)):
+                break
+            alpha = rho / pq
+            wp.launch(axpby, dim=nv, inputs=[sc(alpha), p, sc(1.0), u, u], device=dev)
+            wp.launch(axpby, dim=nv, inputs=[sc(-alpha), q, sc(1.0), r, r], device=dev)
+            self.history.append(math.sqrt(dot(r, r)))
+
+    def measure(self, p_in: wp.array) -> None:
+        """c = zᵀ p_in (p_in: the pressure block of the preconditioner's input, flat)."""
+        z = self.z.flatten()
+        tape.run(lambda: wp.utils.array_inner(z, p_in, out=self.c))
+
+    def add(self, p_out: wp.array, v_out: wp.array | None) -> None:
+        """p_out += z c / E and v_out += u c / E (the mode's exact velocity, u = −A⁻¹ G z), c of :meth:`measure`."""
+        z = self.z.flatten()
+        add = translation_mode_kernels(self.z.ndim, self.z.dtype).add
+        tape.launch(add, dim=z.shape[0], inputs=[z, self.c, self.e_inv, p_out], device=z.device)
+        if v_out is not None:
+            tape.launch(add, dim=self._u.shape[0], inputs=[self._u, self.c, self.e_inv, v_out], device=z.device)
+
+
+def refresh_mode(preconditioner) -> TranslationMode | None:
+    """The preconditioner's translation mode, set up for its current coefficients, or None where the
+    correction does not apply: option ``schur_fssa`` off, a Schur approximation other than the lumped
+    diagonal, or no FSSA term. The object (its device arrays) is kept across refreshes."""
+    system = preconditioner.system
+    if not (getattr(preconditioner, "schur_fssa", False) and preconditioner.schur == "lumped" and system.fssa_enabled):
+        return None
+    mode = preconditioner.__dict__.get("_fssa_mode_work")
+    if mode is None:
+        mode = preconditioner._fssa_mode_work = TranslationMode(preconditioner)
+    mode.setup()
+    return mode
