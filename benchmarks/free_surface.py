@@ -509,7 +509,7 @@ def fssa_cost(device, *, quick: bool, sizes: list[int] | None = None, repeats: i
         krylov.restore()
         for key, (solver, fssa, times, iterations, residuals, krylov_times) in cases.items():
             theta = None if key is None else 0.5
-            rows.append({"cells": f"{n}x{n}", "fssa": theta or 0.0, "schur": "lumped" if key == "0.5 lumped" else "lumped+mode",
+            rows.append({"cells": f"{n}x{n}", "fssa": theta or 0.0, "schur": "lumped+mode" if key == 0.5 else "lumped",
                          "iterations": int(np.median(iterations)),
                          "seconds": float(np.median(times)), "seconds_min": float(np.min(times)),
                          "krylov_seconds_min": float(np.min(krylov_times)) if krylov.wrapped else None,

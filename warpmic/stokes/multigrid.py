@@ -70,6 +70,10 @@ the exact counts (17 / 17 / 23; one cycle: 25 / 42). A stiff staircase body with
 what w-BFBT's √η weighting was not made for (Rudi et al. smooth their viscosities), so neither
 beats the lumped diagonal here and the default stays.
 
+FSSA (option ``schur_fssa``, default True; issue 13, :mod:`.fssa_schur`): with the FSSA term on, the lumped diagonal
+gets a rank-one correction along the pressure of a rigid translation (z = the cell density), which the diagonal
+overestimates ~15-fold, with the mode's exact velocity; FSSA off, the preconditioner is bit for bit the plain one.
+
 Refresh in a Picard loop: ``refresh(reuse=True)`` (``StokesSolver.solve(reuse_setup=True)``) keeps
 the coarsest inverse and the deflation while the viscosity moved by at most ``reuse_tolerance``
 (default 0.1, relative) since they were computed, and warm-starts the power iterations: 0.01-0.05 s
