@@ -127,14 +127,14 @@ case "${1:-}" in
     ;;
   w8one)  # session 8, one full call for the open issues 11 (heat), 13 (free surface), 16 (Stokes)
     timeout 60 python benchmarks/thermal.py --device cuda --no-blankenbach --stage-cost 2>&1 | tee -a "$LOG" | tail -6
-    timeout 50 python benchmarks/multisinker.py --device cuda --sphere-sizes 32,64,128,256 --suffix _sphere_s8 2>&1 | tee -a "$LOG" | tail -8
-    timeout 80 python benchmarks/free_surface.py --device cuda --part cost --cost-sizes 64 128 256 2>&1 | tee -a "$LOG" | tail -8
+    timeout 60 python benchmarks/multisinker.py --device cuda --sphere-sizes 32,64,128,256 --suffix _sphere_s8 2>&1 | tee -a "$LOG" | tail -8
+    timeout 150 python benchmarks/free_surface.py --device cuda --part cost --cost-sizes 64 128 256 2>&1 | tee -a "$LOG" | tail -8
     timeout 90 python benchmarks/thermal.py --device cuda --cases 2a --cells 64,128 --continuation --steady 1e-3 --span 0.004 --max-seconds 35 \
       --start-file benchmarks/results/thermal_2a_eulerian_cpu_float64_2026-12-16_s8_order4_64_T.npz --tag _gpu_from_eulerian_o4 2>&1 | tee -a "$LOG" | tail -6
-    timeout 75 python benchmarks/thermal.py --device cuda --cases 1c --cells 128,256 --continuation --steady 1e-3 --max-seconds 28 \
+    timeout 60 python benchmarks/thermal.py --device cuda --cases 1c --cells 128,256 --continuation --steady 1e-3 --max-seconds 22 \
       --start-file benchmarks/results/thermal_1c_eulerian_cpu_float64_2026-12-16_s8_order4_128_T.npz --tag _gpu_from_eulerian_o4 2>&1 | tee -a "$LOG" | tail -8
-    timeout 80 python benchmarks/thermal.py --device cuda --no-blankenbach --busse 32 --busse-start continuation --busse-span 0.15 \
-      --steady 1e-3 --max-seconds 60 --tag _gpu --busse-start-file benchmarks/results/thermal_busse1a_eulerian_cpu_float64_2026-12-16_24_T.npz 2>&1 | tee -a "$LOG" | tail -6
+    timeout 70 python benchmarks/thermal.py --device cuda --no-blankenbach --busse 32 --busse-start continuation --busse-span 0.15 \
+      --steady 1e-3 --max-seconds 50 --tag _gpu --busse-start-file benchmarks/results/thermal_busse1a_eulerian_cpu_float64_2026-12-16_24_T.npz 2>&1 | tee -a "$LOG" | tail -6
     timeout $(( $(left) - 10 )) python benchmarks/free_surface.py --device cuda --part case2 --cells 84 240 --dt-cap 50 --wall-limit $(( $(left) - 30 )) 2>&1 | tee -a "$LOG" | tail -8
     tar -C benchmarks/results -cf "$OUT/results_w8one.tar" $(cd benchmarks/results && ls | grep -E "(thermal|multisinker|free_surface)_.*(NVIDIA|cuda)")
     ;;
