@@ -1,8 +1,11 @@
-"""The MPI tests: each script of tests/mpi/ under `mpiexec -n 2` and `-n 4` (CPU ranks, tiny grids).
+"""The MPI tests: the scripts of tests/mpi/ under `mpiexec -n 2` and `-n 4` (CPU ranks, tiny grids).
 
-Each script asserts on every rank and exits non-zero naming what differed (see its docstring for what
-it checks and which broken code it catches). It first runs once as one plain process, which compiles
-the kernels into Warp's cache, so that the ranks do not all JIT-compile the same modules at once.
+Each script asserts on every rank and reports every failed check by what differed (see its docstring for what
+it checks and which broken code it catches); a script's test fails with those lines. The scripts of one rank
+count run in one launch (tests/mpi/_batch.py: Python, Warp and the kernel modules start once per launch, not
+once per script), 2 ranks first: on a cold cache its two ranks compile the kernels side by side, so that the
+4-rank launch loads them (the ranks of one launch never all JIT-compile the same modules at once on more
+ranks than cores). RANKS says which scripts run at which counts, and why.
 Skipped, saying so, only where mpi4py or mpiexec is missing (`pip install -e ".[mpi]"` brings both).
 """
 
@@ -12,6 +15,7 @@ import os
 import shutil
 import subprocess
 import sys
+from concurrent.futures import ThreadPoolExecutor
 from pathlib import Path
 
 import numpy as np
@@ -35,9 +39,6 @@ needs_mpi = pytest.mark.skipif(
     reason="MPI tests need mpi4py and mpiexec on PATH: pip install -e '.[mpi]' (mpi4py + mpich)",
 )
 
-_warm: set[str] = set()
-
-
 def _env() -> dict:
     env = dict(os.environ)
     env["PYTHONPATH"] = os.pathsep.join([str(ROOT), env.get("PYTHONPATH", "")]).rstrip(os.pathsep)
@@ -51,34 +52,101 @@ def _run(command: list[str], timeout: float) -> subprocess.CompletedProcess:
                           stdin=subprocess.DEVNULL)  # CI has no standard input; mpiexec forwards it to rank 0
 
 
-def run_script(name: str, ranks: int) -> None:
-    script = str(SCRIPTS / name)
-    if name not in _warm:  # one process compiles every kernel the script uses
-        one = _run([sys.executable, script], timeout=600)
-        assert one.returncode == 0, f"{name} on one rank failed:\n{one.stdout}\n{one.stderr}"
-        _warm.add(name)
+def _run_together(*commands: list[str], timeout: float) -> list[subprocess.CompletedProcess]:
+    """``commands`` started at once, each as :func:`_run` (a one-rank reference run beside the 2-rank run: alone,
+    the one process would leave a core of the 2-core CI machine idle)."""
+    with ThreadPoolExecutor(len(commands)) as pool:
+        return list(pool.map(lambda command: _run(command, timeout), commands))
+
+
+# What each script checks: its docstring. The rank counts each runs at (CI time: on the 2-core CI machine a 4-rank
+# launch runs at half speed, and every rank also runs the one-rank reference; measured per script under
+# tests/mpi/_batch.py, whose end line gives each script's wall and CPU seconds):
+# - 2 and 4 ranks: the scripts whose 4-rank layouts check what no 2-rank layout can: a 2x2 split's corners (halos
+#   and scatter sums at block corners, markers crossing a corner, the corner node shared by four .pvtr pieces, a
+#   marker fill rounding across two faces, the APT's cross-derivative stencils reading a diagonal block, the whole
+#   MIC loop of falling_block.py on 2x2, checkpoints redistributed over four blocks), a block with neighbours on
+#   both sides of an axis, 3D splits over two axes (edges), a marker two blocks away (dims[0] = 4), coarse multigrid
+#   levels over 4 blocks along one axis and their iteration counts, population control where four blocks meet (3D
+#   (1, 2, 2): the flow converges on the line of the four blocks' common edge);
+# - 2 ranks only: the model-level scripts (wm.Model, wm.Simulation, the temperature stage, rheology): what they add
+#   to the unit scripts -- reductions over the ranks (dt, diagnostics, Nusselt sums, CG and Picard residuals),
+#   per-rank files and restarts, migration and warm starts inside a model step, fields migrated with their
+#   markers -- shows on 2 ranks, and the corner/edge/4-block pieces they are built of (halo exchange, scatter,
+#   migration, APT, multigrid) are the unit scripts' above at 4 ranks. Each still runs at 4 by hand:
+#   `mpiexec -n 4 python -m mpi4py tests/mpi/SCRIPT` (CPU seconds at 4 ranks, 2026-12-16: thermal_convection 38,
+#   visco_elastic 36, model_falling_block 19, simulation 19: about a minute of CI on 2 cores);
+# - 1 rank (a plain process: MPI's one-rank world, the decomposition's one-block path with a real communicator):
+#   the cheap scripts that have one-rank branches of their own (refusals, census and file checks).
+RANKS = {
+    "marker_fill.py": (1, 2, 4), "halo_exchange.py": (1, 2, 4), "migration.py": (1, 2, 4), "parallel_vtk.py": (1, 2, 4),
+    "checkpoint.py": (1, 2, 4), "stokes_pt.py": (2, 4), "stokes_multigrid.py": (2, 4), "population.py": (2, 4),
+    "falling_block.py": (2, 4), "model_falling_block.py": (2,), "simulation.py": (2,), "thermal_convection.py": (2,),
+    "visco_elastic.py": (2,),
+}
+SCRIPT_NAMES = list(RANKS)
+# the 2-rank launch first: its two ranks compile (cold cache) what the 4-rank one then loads
+CASES = [(script, ranks) for ranks in (2, 4, 1) for script in SCRIPT_NAMES if ranks in RANKS[script]]
+_launched: dict[int, dict[str, tuple[str, str]]] = {}
+
+
+def _launch(scripts: list[str], ranks: int) -> dict[str, tuple[str, str]]:
+    """{script: (exit code or why it has none, its output)} of one launch of tests/mpi/_batch.py running
+    ``scripts`` one after the other on ``ranks`` ranks (1: a plain process)."""
+    batch = str(SCRIPTS / "_batch.py")
     # python -m mpi4py: an exception on one rank aborts the job instead of leaving the others waiting
-    result = _run([MPIEXEC, "-n", str(ranks), sys.executable, "-m", "mpi4py", script], timeout=600)
-    assert result.returncode == 0, f"mpiexec -n {ranks} {name} failed:\n{result.stdout}\n{result.stderr}"
-    assert f"OK on {ranks} rank(s)" in result.stdout, result.stdout
+    command = [sys.executable, batch] if ranks == 1 else [MPIEXEC, "-n", str(ranks), sys.executable, "-m", "mpi4py", batch]
+    try:
+        result = _run([*command, *scripts], timeout=1800)
+        stdout, stderr, rc = result.stdout, result.stderr, result.returncode
+    except subprocess.TimeoutExpired as late:
+        stdout, stderr, rc = late.stdout or "", late.stderr or "", "timeout (1800 s)"
+        stdout, stderr = (s.decode() if isinstance(s, bytes) else s for s in (stdout, stderr))
+    out: dict[str, tuple[str, str]] = {}
+    aborted = None
+    for name in scripts:
+        begin, end = f"=== {name} begin\n", f"=== {name} end "
+        if begin not in stdout:
+            out[name] = (f"not run: the launch stopped in {aborted} (exit {rc})" if aborted else
+                         f"not run: the launch exited {rc}", stdout + stderr)
+            continue
+        text = stdout.split(begin, 1)[1]
+        if end not in text:
+            aborted = name
+            out[name] = (f"no verdict: the launch stopped in it (exit {rc})", text + "\n" + stderr)
+            continue
+        body, code = text.split(end, 1)
+        verdict = code.split("\n", 1)[0].split(" ", 1)  # "CODE (W s wall, C s CPU over the ranks)"
+        out[name] = (verdict[0], body + " ".join(verdict[1:]))
+    if rc != 0 and aborted is None:  # every script ended, yet the launch failed (at MPI_Finalize, say): all fail
+        out = {name: (f"the launch exited {rc} after the scripts", stdout + stderr) for name in out}
+    return out
 
 
-# what each script checks: its docstring; halo exchange and scatter, marker migration, distributed APT, parallel VTK,
-# the whole MIC loop (scatter, APT, advection, migration) on a small falling block, per-rank checkpoints and restarts,
-# the multigrid-preconditioned FGMRES over ranks (stokes_multigrid.py), wm.Model on a decomposed grid (model_falling_block.py),
-# wm.Simulation there: global diagnostics, per-rank checkpoints + manifest, restarts, parallel VTK (simulation.py),
-# the temperature stage over ranks (thermal_convection.py), marker population control over ranks (population.py),
-# an elastic rheology over ranks (visco_elastic.py)
-SCRIPT_NAMES = ["marker_fill.py", "halo_exchange.py", "migration.py", "stokes_pt.py", "stokes_multigrid.py", "parallel_vtk.py", "falling_block.py", "checkpoint.py",
-                "model_falling_block.py", "simulation.py", "thermal_convection.py", "population.py",
-                "visco_elastic.py"]
+def run_script(name: str, ranks: int, selected: list[str]) -> None:
+    """The verdict of ``name`` on ``ranks`` ranks, from the one launch of every selected script at that count."""
+    if ranks not in _launched:
+        _launched[ranks] = _launch(selected, ranks)
+    code, output = _launched[ranks].get(name) or _launch([name], ranks)[name]
+    where = f"mpiexec -n {ranks}" if ranks > 1 else "one process"
+    assert code == "0", f"{where} {name}: {code}\n{output}"
+    assert f"OK on {ranks} rank(s)" in output, output
+
+
+@pytest.fixture
+def selected_scripts(request):
+    """The scripts at each rank count that this session runs (so that -k or one test id launches only those)."""
+    chosen: dict[int, list[str]] = {}
+    for item in request.session.items:
+        if getattr(item, "originalname", None) == "test_mpi_script":
+            chosen.setdefault(item.callspec.params["ranks"], []).append(item.callspec.params["script"])
+    return chosen
 
 
 @needs_mpi
-@pytest.mark.parametrize("ranks", [2, 4])
-@pytest.mark.parametrize("script", SCRIPT_NAMES)
-def test_mpi_script(script, ranks):
-    run_script(script, ranks)
+@pytest.mark.parametrize("script, ranks", CASES, ids=[f"{s}-{r}" for s, r in CASES])
+def test_mpi_script(script, ranks, selected_scripts):
+    run_script(script, ranks, selected_scripts.get(ranks, [script]))
 
 
 @needs_mpi
@@ -86,9 +154,9 @@ def test_warpmic_run_ranks_starts_mpiexec():
     """`warpmic run SCRIPT --ranks 2 -- --expect 2` runs the script on 2 ranks (the script checks it sees 2 and
     exchanges a halo); a registered scene is refused with exit 2 and a one-line reason."""
     script = str(SCRIPTS / "ranks_command.py")
-    result = _run([sys.executable, "-m", "warpmic", "run", script, "--ranks", "2", "--", "--expect", "2"], timeout=300)
+    result, refused = _run_together([sys.executable, "-m", "warpmic", "run", script, "--ranks", "2", "--", "--expect", "2"],
+                                    [sys.executable, "-m", "warpmic", "run", "shear-band", "--ranks", "2"], timeout=300)
     assert result.returncode == 0 and "ranks_command: OK on 2 rank(s)" in result.stdout, result.stdout + result.stderr
-    refused = _run([sys.executable, "-m", "warpmic", "run", "shear-band", "--ranks", "2"], timeout=120)
     assert refused.returncode == 2 and "cannot run over MPI ranks" in refused.stderr, refused.stderr
     assert "plasticity" in refused.stderr, refused.stderr
 
@@ -109,11 +177,12 @@ def test_warpmic_run_falling_block_over_ranks(tmp_path):
     (v_rms differs at 1e-3), a block velocity or marker count of rank 0's block only, diagnostics not reduced over
     the ranks, the scene not decomposed (one rank's run twice: the layout missing from run.log)."""
     scene = ["--", "--cells", "32"]
-    one = _run([sys.executable, "-m", "warpmic", "run", "falling-block", "--steps", "3", "--vtk-every", "3",
-                "--out", str(tmp_path / "one"), *scene], timeout=300)
+    one, two = _run_together(
+        [sys.executable, "-m", "warpmic", "run", "falling-block", "--steps", "3", "--vtk-every", "3",
+         "--out", str(tmp_path / "one"), *scene],
+        [sys.executable, "-m", "warpmic", "run", "falling-block", "--ranks", "2", "--steps", "3", "--vtk-every",
+         "3", "--out", str(tmp_path / "two"), *scene], timeout=600)
     assert one.returncode == 0, one.stdout + one.stderr
-    two = _run([sys.executable, "-m", "warpmic", "run", "falling-block", "--ranks", "2", "--steps", "3", "--vtk-every",
-                "3", "--out", str(tmp_path / "two"), *scene], timeout=600)
     assert two.returncode == 0, two.stdout + two.stderr
     assert two.stdout.count("3 steps to t = ") == 1, two.stdout  # rank 0 alone reports
     a, b = _diagnostics(tmp_path / "one"), _diagnostics(tmp_path / "two")
@@ -142,11 +211,12 @@ def test_warpmic_run_thermal_convection_over_ranks(tmp_path):
     Nu and v_rms to 1e-5; rank 0 alone writes diagnostics.csv and thermal_convection.json/.png. Catches the scene's
     grid not decomposed (no layout in run.log), Nu or v_rms of one rank's block, diagnostics not reduced."""
     scene = ["--", "--cells", "16"]
-    one = _run([sys.executable, "-m", "warpmic", "run", "thermal-convection", "--steps", "4", "--out", str(tmp_path / "one"),
-                *scene], timeout=300)
+    one, two = _run_together(
+        [sys.executable, "-m", "warpmic", "run", "thermal-convection", "--steps", "4", "--out", str(tmp_path / "one"),
+         *scene],
+        [sys.executable, "-m", "warpmic", "run", "thermal-convection", "--ranks", "2", "--steps", "4", "--out",
+         str(tmp_path / "two"), *scene], timeout=600)
     assert one.returncode == 0, one.stdout + one.stderr
-    two = _run([sys.executable, "-m", "warpmic", "run", "thermal-convection", "--ranks", "2", "--steps", "4", "--out",
-                str(tmp_path / "two"), *scene], timeout=600)
     assert two.returncode == 0, two.stdout + two.stderr
     assert two.stdout.count("4 steps to t = ") == 1, two.stdout  # rank 0 alone reports
     a, b = _diagnostics(tmp_path / "one"), _diagnostics(tmp_path / "two")
