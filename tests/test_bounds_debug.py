@@ -100,6 +100,13 @@ STOKES_SCRIPT = textwrap.dedent(
             eta, density=lambda *x: 1.0 + x[0], fssa=wm.FSSA(theta=0.5, dt=0.1))  # the fused sweeps (gpustep)
         wm.StokesSolver(grid, method="multigrid", coarsest_size=20, rtol=1e-6, restart=4, check_every=3,
                         use_cuda_graph="solve").solve(eta, density=lambda *x: x[-1])  # blocked FGMRES (gpustep, s7)
+        if len(cells) == 3:  # the stiff-edge blocks (session 8): a stiff xy edge with one stiff cell of four
+            import numpy as np
+            stiff = {at: np.ones(grid.shape(at)) for at in ("centers", "xy", "xz", "yz")}
+            stiff["centers"][1:3, 1:3, 1:2] = 1e6
+            stiff["xy"][2, 2, 1] = stiff["xy"][3, 3, 1] = 1e6
+            wm.solve_stokes(grid, viscosity=stiff, density=lambda *x: x[-1], method="multigrid", rtol=1e-3,
+                            coarsest_size=20, edge_blocks=True)
         from warpmic.surface import Topography
         for wall in (False, True):
             surface = Topography(grid, 0.9 if not wall else 1.0, wall=wall)

@@ -556,6 +556,33 @@ def random_kernel(scalar: type):
     return uniform
 
 
+@functools.cache
+def block_kernel(scalar: type):
+    """Small dense block solves on disjoint sets of velocity rows: for each block c (one thread),
+    x[index[c, a]] += Σ_b inverse[c, a, b] r[index[c, b]] over its slots a, b < s (``index`` −1
+    marks an unused slot). The stiff-edge blocks of
+    :class:`warpmic.stokes.multigrid.MultigridPreconditioner` (``edge_blocks``): the blocks are
+    disjoint, so no atomics."""
+    array = wp.array(dtype=scalar)
+
+    @wp.kernel(module="unique", enable_backward=False)
+    def block_solve(index: wp.array2d(dtype=wp.int32), inverse: wp.array3d(dtype=scalar), r: array, x: array):
+        c = wp.tid()
+        s = index.shape[1]
+        for a in range(s):
+            row = index[c, a]
+            if row < 0:
+                continue
+            acc = scalar(0.0)
+            for b in range(s):
+                col = index[c, b]
+                if col >= 0:
+                    acc += inverse[c, a, b] * r[col]
+            x[row] = x[row] + acc
+
+    return block_solve
+
+
 for _dim in DIMS:
     for _scalar in SCALARS:
         transfer_kernels(_dim, _scalar)
@@ -569,6 +596,7 @@ for _scalar in SCALARS:
     chebyshev_kernels(_scalar)
     gram_schmidt_kernels(_scalar)
     random_kernel(_scalar)
+    block_kernel(_scalar)
 
 
 @functools.cache

@@ -341,6 +341,89 @@ def rigid_body_basis(system: StokesSystem, *, contrast: float = 100.0, max_bodie
     return index, body, values
 
 
+def stiff_edge_sets(system: StokesSystem, *, contrast: float = 100.0, max_size: int = 8) -> np.ndarray | None:
+    """The velocity rows that stiff shear nodes couple but no stiff cell holds, grouped by the stiff
+    edges they share: an int32 array (sets × s), each row one set (−1 pads), or None when there are none.
+
+    A staircase body (every coefficient location inside or out: ``benchmarks/stokes.py``'s sphere)
+    samples η_s on the edges and η_n at the centres separately, so at its convex corners a stiff
+    edge (η_s > √(η_min η_max), as :func:`rigid_body_basis` splits) can have velocity nodes on no
+    stiff cell's face. Such a node's diagonal is the stiff edge's (~Δη/h²), but the combinations of
+    two such nodes that leave the edge's shear rate ε̇_dj = ½(∂v_d/∂x_j + ∂v_j/∂x_d) zero are resisted
+    only by the weak fluid: near-null modes of D⁻¹A that are neither a body's rigid motions (the
+    deflation) nor smooth (the coarse levels), so the V-cycle leaves them almost untouched (3D
+    staircase sphere at 40³, Δη = 1e6: five error modes with contraction 0.9999, on the 8 diagonal
+    corners; ``benchmarks/stokes_levers.py``). Sets: the connected groups of such nodes, two nodes
+    joined when one stiff edge touches both; single nodes are left out (their block is the
+    diagonal, which the smoother already has: measured no gain), and so are sets larger than
+    ``max_size`` and Dirichlet wall rows.
+    """
+    from scipy.sparse import coo_matrix
+    from scipy.sparse.csgraph import connected_components
+
+    dim = system.dim
+    eta = system.eta_np["centers"]
+    lo, hi = float(eta.min()), float(eta.max())
+    if hi < contrast * lo:
+        return None
+    threshold = math.sqrt(lo * hi)
+    cells = eta > threshold
+    nv = system.velocity_size
+    held = np.zeros(nv, dtype=bool)  # on a stiff cell's face, or a Dirichlet wall row
+    for d in range(dim):
+        pad = [(0, 0)] * dim
+        pad[d] = (1, 1)
+        padded = np.pad(cells, pad)
+        m = padded.shape[d]
+        face = np.take(padded, range(m - 1), d) | np.take(padded, range(1, m), d)
+        wall = np.zeros(system.shapes[d], dtype=bool)
+        wall[(slice(None),) * d + (0,)] = True
+        if d != system.open_axis:
+            wall[(slice(None),) * d + (-1,)] = True
+        held[system.offsets[d]: system.offsets[d + 1]] = (face | wall).ravel()
+    unit = np.eye(dim, dtype=int)
+
+    def rows(d: int, m: np.ndarray) -> np.ndarray:
+        shape = np.array(system.shapes[d])
+        ok = np.all((m >= 0) & (m < shape), axis=1)
+        out = np.full(m.shape[0], -1, dtype=np.int64)
+        out[ok] = system.offsets[d] + np.ravel_multi_index(tuple(m[ok].T), system.shapes[d])
+        return out
+
+    links = []
+    for d in range(dim):
+        for j in range(d + 1, dim):
+            e = np.argwhere(system.eta_np[shear_location(dim, d, j)] > threshold)
+            if e.size == 0:
+                continue
+            # the four nodes of the edge e's shear stress σ_dj (assembly.py): v_d at e, e − e_j; v_j at e, e − e_d
+            nodes = np.stack([rows(d, e), rows(d, e - unit[j]), rows(j, e), rows(j, e - unit[d])], 1)
+            free = (nodes >= 0) & ~held[np.maximum(nodes, 0)]
+            for a in range(4):
+                for b in range(a + 1, 4):
+                    both = free[:, a] & free[:, b]
+                    links.append(nodes[both][:, [a, b]])
+    if not links:
+        return None
+    links = np.concatenate(links)
+    if links.shape[0] == 0:
+        return None
+    graph = coo_matrix((np.ones(links.shape[0]), (links[:, 0], links[:, 1])), shape=(nv, nv))
+    _, label = connected_components(graph, directed=False)
+    members = np.unique(links)
+    order = np.argsort(label[members], kind="stable")
+    members = members[order]
+    groups = np.split(members, np.flatnonzero(np.diff(label[members])) + 1)
+    groups = [g for g in groups if 2 <= g.size <= max_size]
+    if not groups:
+        return None
+    size = max(g.size for g in groups)
+    out = np.full((len(groups), size), -1, dtype=np.int32)
+    for c, g in enumerate(groups):
+        out[c, : g.size] = g
+    return out
+
+
 class MultigridPreconditioner:
     """V-cycle on the velocity block plus the Schur-complement pressure scaling (module doc).
 
@@ -350,13 +433,20 @@ class MultigridPreconditioner:
     schur = "lumped"  # class defaults, for subclasses that build their levels without this __init__
     schur_cycles = 4  # (the distributed preconditioner of warpmic.parallel)
     _bfbt = None
+    edge_blocks = False
+    _edge = None
 
     def __init__(self, system: StokesSystem, *, smoothing_steps: int = 4, coarsest_size: int = 1500,
                  max_levels: int = 20, eigen_iterations: int = 20, viscosity_mean: str = "arithmetic",
                  cycle: str = "V", chebyshev_interval: tuple[float, float] = (0.05, 1.15),
                  inner_iterations: int | None = None, smoothing_growth: int = 1, deflate: bool | str = "auto",
                  use_cuda_graph: bool = True, precision: str = "working", fused: bool = False,
-                 reuse_tolerance: float = 0.1, schur: str = "lumped", schur_cycles: int = 4) -> None:
+                 reuse_tolerance: float = 0.1, schur: str = "lumped", schur_cycles: int = 4,
+                 edge_blocks: bool = False) -> None:
+        if edge_blocks not in (True, False):
+            raise ValueError(f"edge_blocks must be True or False, got {edge_blocks!r}")
+        self.edge_blocks = bool(edge_blocks)
+        self._edge = None  # the stiff-edge blocks (:meth:`_setup_edge_blocks`)
         if schur not in SCHUR:
             raise ValueError(f"schur must be one of {SCHUR}, got {schur!r}")
         self.schur = schur
@@ -536,8 +626,10 @@ class MultigridPreconditioner:
                 self.deflation_setups += 1
         else:
             self._deflation = None
+        if self.edge_blocks:
+            self._setup_edge_blocks()
         self._tape = None  # the recorded launches carry this refresh's Chebyshev coefficients
-        baked = (self.deflation_setups, self._deflation is None)
+        baked = (self.deflation_setups, self._deflation is None, getattr(self, "edge_setups", 0))
         if not self._device_coefficients or baked != self._baked:  # graphs holding these launches: captured again
             self._graph = None
             self.generation = getattr(self, "generation", 0) + 1
@@ -676,6 +768,67 @@ class MultigridPreconditioner:
         df["bodies"] = m // k
         self._deflation = df
 
+    def _setup_edge_blocks(self) -> None:
+        """The stiff-edge sets (:func:`stiff_edge_sets`) and the inverses of their blocks of A, read
+        off the matrix-free operator by probing: the sets of one colour class (their nodes at least 2
+        cells from every other set's of the class; the stencil reaches one) share one product A e
+        per slot, e the sum of the unit vectors of that slot's rows."""
+        self._edge = None
+        sets = stiff_edge_sets(self.system)
+        self.edge_setups = getattr(self, "edge_setups", 0) + 1
+        if sets is None:
+            return
+        system, grid = self.system, self.system.grid
+        sc, dev = grid.scalar, grid.device
+        top = self.levels[0]
+        # node positions in cells, for the colouring
+        pos = np.zeros((system.velocity_size, system.dim))
+        for d in range(system.dim):
+            mesh = grid.mesh(_COMPONENTS[d])
+            for a in range(system.dim):
+                pos[system.offsets[d]: system.offsets[d + 1], a] = (mesh[a].ravel() - grid.origin[a]) / grid.spacing[a]
+        used = sets >= 0
+        members = pos[np.where(used, sets, sets[:, :1])]  # (sets, s, dim), pads at the first node
+        corner = np.floor(members.min(axis=1)).astype(int)
+        extent = (members.max(axis=1) - members.min(axis=1)).max(axis=1)
+        # a compact set lies in [corner, corner + 2) cells; two whose corners differ by 4 along an
+        # axis are 2 cells apart there, beyond the stencil's one
+        compact = extent <= 1.0
+        colour = np.where(compact, np.ravel_multi_index(tuple((corner % 4).T), (4,) * system.dim), -1)
+        lonely = np.flatnonzero(~compact)  # wider sets: a class each
+        colour[lonely] = 4**system.dim + np.arange(lonely.size)
+        size = sets.shape[1]
+        blocks = np.zeros((sets.shape[0], size, size))
+        probe, product = wp.zeros_like(top.x), wp.zeros_like(top.x)
+        for c in np.unique(colour):
+            chosen = np.flatnonzero(colour == c)
+            for k in range(size):
+                rows = sets[chosen, k]
+                live = rows >= 0
+                if not live.any():
+                    continue
+                e = np.zeros(system.velocity_size, dtype=grid.dtype)
+                e[rows[live]] = 1.0
+                probe.assign(e)
+                top.apply_A(probe, product)
+                y = product.numpy().astype(np.float64)
+                blocks[chosen[live], :, k] = np.where(used[chosen[live]], y[sets[chosen[live]]], 0.0)
+        pad = ~used[:, :, None] | ~used[:, None, :]
+        eye = np.broadcast_to(np.eye(size), blocks.shape)
+        blocks = np.where(pad, eye, 0.5 * (blocks + blocks.transpose(0, 2, 1)))
+        inverse = np.where(pad, 0.0, np.linalg.inv(blocks))
+        n = system.velocity_size
+        self._edge = dict(index=wp.array(sets, dtype=wp.int32, device=dev),
+                          inverse=wp.array(inverse.astype(grid.dtype), dtype=sc, device=dev),
+                          b=wp.zeros(n, dtype=sc, device=dev), x=wp.zeros(n, dtype=sc, device=dev),
+                          sets=sets.shape[0])
+
+    def _edge_solve(self, r: wp.array, x: wp.array) -> None:
+        """x += B r, B the stiff-edge blocks' inverses (device only: capturable)."""
+        eb = self._edge
+        tape.launch(MK.block_kernel(self.system.grid.scalar), dim=eb["sets"], inputs=[eb["index"], eb["inverse"], r, x],
+                    device=self.system.grid.device)
+
     def _deflate(self, r: wp.array, x: wp.array) -> None:
         """x += Z E⁻¹ Zᵀ r (device only: capturable)."""
         df = self._deflation
@@ -690,6 +843,26 @@ class MultigridPreconditioner:
         tape.launch(add, dim=entries, inputs=[df["index"], df["body"], df["values"], df["y"], x], device=dev)
 
     def _velocity_solve(self) -> None:
+        """levels[0].x ≈ A⁻¹ levels[0].b: :meth:`_deflated_solve`, between two stiff-edge block
+        corrections with ``edge_blocks`` (x₁ = B b, x₂ = x₁ + M(b − A x₁), x = x₂ + B(b − A x₂))."""
+        if self._edge is None:
+            self._deflated_solve()
+            return
+        top, eb = self.levels[0], self._edge
+        sc = self.system.grid.scalar
+        tape.run(lambda: wp.copy(eb["b"], top.b))
+        tape.run(eb["x"].zero_)
+        self._edge_solve(eb["b"], eb["x"])
+        top.apply_A(eb["x"], top.b, alpha=-1.0, y=eb["b"], beta=1.0)
+        self._deflated_solve()
+        tape.launch(K.vector_kernels(sc).axpby, dim=top.x.shape[0], inputs=[sc(1.0), top.x, sc(1.0), eb["x"], eb["x"]],
+                    device=top.x.device)
+        top.apply_A(eb["x"], top.r, alpha=-1.0, y=eb["b"], beta=1.0)
+        self._edge_solve(top.r, eb["x"])
+        tape.run(lambda: wp.copy(top.x, eb["x"]))
+        tape.run(lambda: wp.copy(top.b, eb["b"]))
+
+    def _deflated_solve(self) -> None:
         """levels[0].x ≈ A⁻¹ levels[0].b: one V-cycle, between two deflation corrections when the
         problem has stiff bodies (x₁ = Q b, x₂ = x₁ + V(b − A x₁), x = x₂ + Q (b − A x₂), Q = Z E⁻¹ Zᵀ)."""
         top = self.levels[0]
@@ -1025,7 +1198,7 @@ def default_restart(size: int, itemsize: int, *, flexible: bool = False, budget_
 
 _PRECONDITIONER_OPTIONS = ("smoothing_steps", "coarsest_size", "viscosity_mean", "cycle", "chebyshev_interval",
                            "eigen_iterations", "inner_iterations", "smoothing_growth", "deflate", "use_cuda_graph",
-                           "precision", "fused", "reuse_tolerance", "schur", "schur_cycles")
+                           "precision", "fused", "reuse_tolerance", "schur", "schur_cycles", "edge_blocks")
 
 
 def preconditioner_options(options: dict) -> dict:

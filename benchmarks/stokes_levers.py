@@ -1,0 +1,370 @@
+"""Which lever bounds the 3D iteration growth at Δη = 1e6: the velocity solve or the Schur approximation?
+(issue 16, session 8)
+
+The sinking sphere of :mod:`sphere_reference` (staircase, or smoothed by volume fractions with the
+harmonic mean), Δη = 1e6, free slip, rtol 1e-8. The discrete operator K = [[A, G], [D, 0]] is
+assembled (:func:`warpmic.stokes.assembly.assemble`) and solved by a right-preconditioned FGMRES
+written here in numpy (restart 300, stopping on ‖b − K x‖ ≤ rtol ‖b‖, checked on the true residual
+at the end), with the block upper-triangular preconditioner of the production solver
+P = [[Â, G], [0, Ŝ]] (p = Ŝ⁻¹ r_p, v = Â⁻¹ (r_u − G p)), for
+
+- ``exact_lumped``: Â⁻¹ = the sparse LU of A (scipy splu), Ŝ⁻¹ = the production lumped diagonal
+  (:attr:`MultigridPreconditioner.schur_inv`);
+- ``exact_exact``: Â⁻¹ by LU and Ŝ⁻¹ by an inner GMRES on S = −D A⁻¹ G (LU inside, the lumped
+  diagonal as its preconditioner, to 1e-11): a sanity check, 2 iterations in exact arithmetic;
+- ``mg_exact``: Â⁻¹ = the production velocity solve (the deflated V-cycle of
+  :class:`MultigridPreconditioner`, applied through numpy), Ŝ⁻¹ the inner exact Schur solve;
+- ``mg_lumped``: the production preconditioner driven by this FGMRES (a check that this driver
+  reproduces ``default``);
+- ``default``: ``wm.solve_stokes`` with the default options (its own FGMRES);
+- ``velocity_cg``: the velocity block alone, CG on A v = b_u preconditioned by the production
+  velocity solve, to rtol (the V-cycle's quality, without the Schur complement).
+
+A⁻¹ is the sparse LU (minimum degree on A + Aᵀ) up to ``--lu-max`` cells a side (24³: 5e7 factor
+entries, 34 s), above it CG with the production velocity solve to 1e-10 (``a_solve_cg``: its mean
+iterations).
+
+``--spectrum``: the eigenvalues of Ŝ⁻¹ S (exact A⁻¹; real and positive: S = W M with M = Gᵀ A⁻¹ G
+symmetric and W, Ŝ diagonal), all of them by a dense eigensolve where n_p ≤ ``--dense-max``, else
+the ``--k`` largest and smallest by ARPACK on the symmetrised operator (the constant null vector
+lifted out). The outliers are counted against the bulk (eigenvalues above 2 × the 90 % quantile or
+below 1/2 × the 10 % one), and each extreme eigenvector's pressure energy is split into the inside
+(r < R − h), the interface band (|r − R| ≤ h) and the outside; ``corner`` is the share of the
+interface energy in cells with stiff neighbours along 2 or 3 axes on one side only (staircase
+edges and corners of the sampled sphere).
+
+    nice -n 10 python benchmarks/stokes_levers.py --sizes 16,24,32 --means staircase,harmonic
+    nice -n 10 python benchmarks/stokes_levers.py --sizes 16,24 --spectrum --levers none
+
+Results: ``benchmarks/results/stokes_levers_<device>_float64_<date><suffix>.{csv,json}``.
+"""
+
+from __future__ import annotations
+
+import argparse
+import datetime
+import math
+import sys
+import time
+import warnings
+from pathlib import Path
+
+import numpy as np
+import scipy.sparse as sp
+import scipy.sparse.linalg as spla
+import warp as wp
+
+ROOT = Path(__file__).resolve().parents[1]
+sys.path.insert(0, str(ROOT))
+sys.path.insert(0, str(ROOT / "benchmarks"))
+
+import warpmic as wm  # noqa: E402
+from warpmic.stokes.assembly import assemble  # noqa: E402
+from warpmic.stokes.multigrid import MultigridPreconditioner  # noqa: E402
+from warpmic.stokes.system import StokesSystem  # noqa: E402
+from _common import metadata, write_json, write_table  # noqa: E402
+from sphere_reference import CENTRE, R, sphere_fields  # noqa: E402
+
+RESULTS = ROOT / "benchmarks" / "results"
+LEVERS = ("exact_lumped", "exact_exact", "mg_exact", "mg_lumped", "default", "velocity_cg")
+
+
+def fgmres(matvec, precondition, b: np.ndarray, *, rtol: float, max_iterations: int = 300):
+    """Right-preconditioned flexible GMRES from x = 0 (no restart): (x, iterations, history)."""
+    beta = float(np.linalg.norm(b))
+    n = b.shape[0]
+    V = np.zeros((max_iterations + 1, n))
+    Z = np.zeros((max_iterations, n))
+    H = np.zeros((max_iterations + 1, max_iterations))
+    V[0] = b / beta
+    history = [1.0]
+    cs, sn = np.zeros(max_iterations), np.zeros(max_iterations)
+    g = np.zeros(max_iterations + 1)
+    g[0] = beta
+    k = 0
+    for k in range(max_iterations):
+        Z[k] = precondition(V[k])
+        w = matvec(Z[k])
+        for _ in range(2):  # classical Gram-Schmidt, twice
+            h = V[: k + 1] @ w
+            w -= V[: k + 1].T @ h
+            H[: k + 1, k] += h
+        H[k + 1, k] = np.linalg.norm(w)
+        V[k + 1] = w / H[k + 1, k] if H[k + 1, k] > 0 else 0.0
+        for i in range(k):
+            t = cs[i] * H[i, k] + sn[i] * H[i + 1, k]
+            H[i + 1, k] = -sn[i] * H[i, k] + cs[i] * H[i + 1, k]
+            H[i, k] = t
+        r = math.hypot(H[k, k], H[k + 1, k])
+        cs[k], sn[k] = H[k, k] / r, H[k + 1, k] / r
+        H[k, k], H[k + 1, k] = r, 0.0
+        g[k + 1] = -sn[k] * g[k]
+        g[k] = cs[k] * g[k]
+        history.append(abs(g[k + 1]) / beta)
+        if history[-1] <= rtol:
+            break
+    m = k + 1
+    y = np.linalg.solve(np.triu(H[:m, :m]), g[:m])
+    x = Z[:m].T @ y
+    return x, m, history
+
+
+class Problem:
+    """The assembled sphere problem at n³ and the pieces the preconditioners need."""
+
+    def __init__(self, n: int, mean: str, device) -> None:
+        grid = wm.Grid((n,) * 3, (1.0,) * 3, device=device)
+        viscosity, density, _ = sphere_fields(grid, mean)
+        self.grid, self.n, self.mean = grid, n, mean
+        self.viscosity, self.density = viscosity, density
+        self.system = StokesSystem(grid, viscosity, density=density, gravity=(0.0, 0.0, -1.0))
+        r = self.system.zeros()
+        self.system.residual(self.system.initial_guess(), r)
+        self.b = r.numpy().astype(np.float64)
+        self.K = assemble(self.system)
+        nv = self.system.velocity_size
+        self.nv = nv
+        self.A = self.K[:nv, :nv].tocsc()
+        self.G = self.K[:nv, nv:].tocsr()
+        self.D = self.K[nv:, :nv].tocsr()
+        self.mg = None
+        self._lu = None
+        self.a_solves = 0
+        self.lu_max, self.cg_rtol = 24, 1e-10
+        self.cg_iterations: list[int] = []
+
+    @property
+    def lu(self):
+        if self._lu is None:
+            t0 = time.perf_counter()
+            self._lu = spla.splu(self.A, permc_spec="MMD_AT_PLUS_A", options=dict(SymmetricMode=True))
+            self.factor_seconds = time.perf_counter() - t0
+            self.factor_nnz = int(self._lu.L.nnz + self._lu.U.nnz)
+        return self._lu
+
+    def a_solve(self, r: np.ndarray) -> np.ndarray:
+        """A⁻¹ r: the sparse LU up to ``lu_max`` cells a side, else CG preconditioned by the production
+        velocity solve to ``cg_rtol`` (a near-exact solve where the LU does not fit)."""
+        self.a_solves += 1
+        if self.n <= self.lu_max:
+            return self.lu.solve(r)
+        x, k = self.velocity_cg(r, rtol=self.cg_rtol)
+        self.cg_iterations.append(k)
+        return x
+
+    def velocity_cg(self, f: np.ndarray, *, rtol: float, max_iterations: int = 400) -> tuple[np.ndarray, int]:
+        """CG on A v = f preconditioned by :meth:`mg_velocity`: (v, iterations)."""
+        x = np.zeros_like(f)
+        r = f.copy()
+        norm = np.linalg.norm(f)
+        if norm == 0.0:
+            return x, 0
+        z = self.mg_velocity(r)
+        p = z.copy()
+        rz = r @ z
+        for k in range(1, max_iterations + 1):
+            q = self.A @ p
+            alpha = rz / (p @ q)
+            x += alpha * p
+            r -= alpha * q
+            if np.linalg.norm(r) <= rtol * norm:
+                return x, k
+            z = self.mg_velocity(r)
+            rz, rz_old = r @ z, rz
+            p = z + (rz / rz_old) * p
+        return x, max_iterations
+
+    def preconditioner(self) -> MultigridPreconditioner:
+        if self.mg is None:
+            self.mg = MultigridPreconditioner(self.system)
+            self.lumped = self.mg.schur_inv.numpy().astype(np.float64).ravel()
+        return self.mg
+
+    def mg_velocity(self, r: np.ndarray) -> np.ndarray:
+        """The production velocity solve (deflated V-cycle, or the inner CG where it would run) on r."""
+        mg = self.preconditioner()
+        top = mg.levels[0]
+        top.b.assign(r.astype(top.b.numpy().dtype))
+        if mg.inner_iterations <= 1:
+            mg._velocity_solve()
+            return top.x.numpy().astype(np.float64)
+        out = wp.zeros_like(top.x)
+        mg._inner_cg(out)
+        return out.numpy().astype(np.float64)
+
+    def schur(self, p: np.ndarray) -> np.ndarray:
+        """S p = −D A⁻¹ G p (one LU solve)."""
+        return -(self.D @ self.a_solve(self.G @ p))
+
+    def schur_solve(self, r: np.ndarray, *, rtol: float = 1e-11) -> np.ndarray:
+        self.preconditioner()
+        # r lies in S's range already (the pressure part of K z: the scaled divergence sums to zero
+        # against W⁻¹ 1); the constants are S's null space
+        if not np.any(r):
+            return r
+        x, _, _ = fgmres(self.schur, lambda q: self.lumped * q, r, rtol=rtol, max_iterations=400)
+        return x - x.mean()
+
+    def block(self, velocity, pressure):
+        nv = self.nv
+
+        def apply(r):
+            p = pressure(r[nv:])
+            v = velocity(r[:nv] - self.G @ p)
+            return np.concatenate([v, p])
+
+        return apply
+
+
+def lever_row(problem: Problem, lever: str, rtol: float) -> dict:
+    t0 = time.perf_counter()
+    problem.a_solves = 0
+    if lever == "default":
+        with warnings.catch_warnings():
+            warnings.simplefilter("ignore", wm.stokes.StokesFloorWarning)
+            sol = wm.solve_stokes(problem.grid, viscosity=problem.viscosity, density=problem.density,
+                                  gravity=(0.0, 0.0, -1.0), rtol=rtol)
+        return dict(iterations=sol.iterations, residual=sol.residual, seconds=time.perf_counter() - t0, a_solves=0)
+    if lever == "velocity_cg":  # the velocity block alone: CG + the production velocity solve on A v = b_u
+        _, k = problem.velocity_cg(problem.b[: problem.nv], rtol=rtol)
+        return dict(iterations=k, residual=float("nan"), seconds=time.perf_counter() - t0, a_solves=0)
+    problem.cg_iterations = []
+    problem.preconditioner()
+    lumped = lambda q: problem.lumped * q  # noqa: E731
+    exact_p = problem.schur_solve
+    velocity, pressure = {
+        "exact_lumped": (problem.a_solve, lumped),
+        "exact_exact": (problem.a_solve, exact_p),
+        "mg_exact": (problem.mg_velocity, exact_p),
+        "mg_lumped": (problem.mg_velocity, lumped),
+    }[lever]
+    x, iterations, history = fgmres(lambda v: problem.K @ v, problem.block(velocity, pressure), problem.b, rtol=rtol)
+    residual = float(np.linalg.norm(problem.b - problem.K @ x) / np.linalg.norm(problem.b))
+    inner = float(np.mean(problem.cg_iterations)) if problem.cg_iterations else float("nan")
+    return dict(iterations=iterations, residual=residual, seconds=time.perf_counter() - t0, a_solves=problem.a_solves,
+                a_solve_cg=inner)
+
+
+def spectrum(problem: Problem, *, k: int, dense_max: int) -> tuple[dict, np.ndarray]:
+    """Eigenvalues of Ŝ⁻¹ S (module doc) and where the extreme eigenvectors live."""
+    problem.preconditioner()
+    grid, n = problem.grid, problem.n
+    s = problem.lumped
+    # S = −D A⁻¹ G = W M with M = Gᵀ A⁻¹ G, W = diag(−D / Gᵀ) (the continuity scaling)
+    Gt = problem.G.T.tocsr()
+    ratio = np.asarray((-problem.D.multiply(Gt)).sum(axis=1)).ravel() / np.asarray(Gt.multiply(Gt).sum(axis=1)).ravel()
+    t = np.sqrt(s * ratio)  # Ŝ⁻¹ S ~ T^{1/2} M T^{1/2}, T = Ŝ⁻¹ W
+    u = 1.0 / t
+    u /= np.linalg.norm(u)
+    n_p = s.shape[0]
+
+    def symmetric(q):
+        y = t * (Gt @ problem.a_solve(problem.G @ (t * q)))
+        return y
+
+    t0 = time.perf_counter()
+    if n_p <= dense_max:
+        M = np.empty((n_p, n_p))
+        for j in range(n_p):
+            e = np.zeros(n_p)
+            e[j] = 1.0
+            M[:, j] = symmetric(e)
+        M = 0.5 * (M + M.T)
+        values, vectors = np.linalg.eigh(M)
+        null = int(np.argmin(np.abs(vectors.T @ u)[:, None].ravel() * -1.0 + 1.0))  # the null vector's index
+        keep = np.ones(n_p, bool)
+        keep[np.argmax(np.abs(vectors.T @ u))] = False
+        values, vectors = values[keep], vectors[:, keep]
+        del null
+        low_vals, low_vecs = values[:k], vectors[:, :k]
+        high_vals, high_vecs = values[-k:], vectors[:, -k:]
+        bulk = values
+    else:
+        op = spla.LinearOperator((n_p, n_p), matvec=symmetric, dtype=np.float64)
+        high_vals, high_vecs = spla.eigsh(op, k=k, which="LA", tol=1e-6)
+        lift = 2.0 * float(high_vals.max())
+        lifted = spla.LinearOperator((n_p, n_p), matvec=lambda q: symmetric(q) + lift * u * (u @ q), dtype=np.float64)
+        low_vals, low_vecs = spla.eigsh(lifted, k=k, which="SA", tol=1e-6)
+        bulk = None
+    seconds = time.perf_counter() - t0
+    # where the vectors live: inside / interface band / outside, staircase corners
+    x = grid.mesh("centers")
+    radius = np.sqrt(sum((xi - c) ** 2 for xi, c in zip(x, CENTRE))).ravel()
+    h = grid.spacing[0]
+    inside, band = radius < R - h, np.abs(radius - R) <= h
+    stiff = (radius < R).reshape((n,) * 3)
+    one_sided = np.zeros((n,) * 3, int)
+    for axis in range(3):
+        lo = np.roll(stiff, 1, axis)
+        hi = np.roll(stiff, -1, axis)
+        one_sided += (lo != hi).astype(int)
+    corner = (one_sided >= 2).ravel() & band
+
+    def where(vecs):
+        energy = (vecs / t[:, None]) ** 2  # the pressure, back from the symmetrised basis
+        energy /= energy.sum(axis=0)
+        return dict(inside=energy[inside].sum(0).round(3).tolist(), interface=energy[band].sum(0).round(3).tolist(),
+                    outside=energy[~inside & ~band].sum(0).round(3).tolist(),
+                    corner=energy[corner].sum(0).round(3).tolist())
+
+    row = dict(n=n, mean=problem.mean, n_p=n_p, method="dense" if bulk is not None else "arpack", seconds=seconds,
+               high=np.sort(high_vals)[::-1].tolist(), low=np.sort(low_vals).tolist(),
+               where_high=where(high_vecs[:, np.argsort(high_vals)[::-1]]), where_low=where(low_vecs[:, np.argsort(low_vals)]))
+    if bulk is not None:
+        q10, q90 = np.quantile(bulk, [0.1, 0.9])
+        row.update(q10=float(q10), q90=float(q90), outliers_high=int(np.sum(bulk > 2 * q90)),
+                   outliers_low=int(np.sum(bulk < 0.5 * q10)), condition=float(bulk.max() / bulk.min()))
+    else:
+        row.update(condition=float(max(high_vals) / min(low_vals)))
+    return row, bulk
+
+
+def main() -> None:
+    parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
+    parser.add_argument("--device", default="cpu")
+    parser.add_argument("--sizes", default="16,24,32")
+    parser.add_argument("--means", default="staircase,harmonic")
+    parser.add_argument("--levers", default="exact_lumped,mg_exact,default")
+    parser.add_argument("--sanity-max", type=int, default=16, help="exact_exact only up to this n")
+    parser.add_argument("--rtol", type=float, default=1e-8)
+    parser.add_argument("--lu-max", type=int, default=24)
+    parser.add_argument("--spectrum", action="store_true")
+    parser.add_argument("--k", type=int, default=12)
+    parser.add_argument("--dense-max", type=int, default=4096)
+    parser.add_argument("--suffix", default="")
+    args = parser.parse_args()
+    wp.init()
+    device = wp.get_device(args.device)
+    levers = [] if args.levers == "none" else args.levers.split(",")
+    rows, spectra = [], []
+    for mean in args.means.split(","):
+        for n in (int(v) for v in args.sizes.split(",")):
+            problem = Problem(n, mean, device)
+            problem.lu_max = args.lu_max
+            for lever in levers:
+                if lever == "exact_exact" and n > args.sanity_max:
+                    continue
+                row = dict(n=n, mean=mean, lever=lever, **lever_row(problem, lever, args.rtol))
+                if problem._lu is not None:
+                    row.update(factor_seconds=problem.factor_seconds, factor_nnz=problem.factor_nnz)
+                rows.append(row)
+                print({k: (f"{v:.3g}" if isinstance(v, float) else v) for k, v in row.items()}, flush=True)
+            if args.spectrum:
+                row, _ = spectrum(problem, k=args.k, dense_max=args.dense_max)
+                spectra.append(row)
+                print({k: row[k] for k in ("n", "mean", "method", "condition")}, "high", np.round(row["high"], 3),
+                      "low", np.round(row["low"], 4), flush=True)
+                print("   where_high", row["where_high"], "\n   where_low", row["where_low"],
+                      {k: row.get(k) for k in ("q10", "q90", "outliers_high", "outliers_low")}, flush=True)
+    date = datetime.date.today().isoformat()
+    stem = f"stokes_levers_{device.alias.split(':')[0]}_float64_{date}{args.suffix}"
+    meta = dict(metadata(device), dtype="float64", rtol=args.rtol, contrast=1e6, solver_date=date)
+    if rows:
+        fields = list(dict.fromkeys(k for row in rows for k in row))
+        write_table(str(RESULTS / stem), rows, meta, fieldnames=fields)
+    if spectra:
+        write_json(str(RESULTS / f"{stem}_spectrum.json"), dict(meta=meta, spectra=spectra))
+
+
+if __name__ == "__main__":
+    main()
