@@ -16,6 +16,9 @@ outside the clock):
   per Poisson solve (``schur_cycles=4``; :mod:`warpmic.stokes.pressure_multigrid`);
 - ``multigrid_mixed``: the default with its V-cycle in float32 (``precision="mixed"``; Krylov, deflation
   and Schur scaling in float64), for ``--methods multigrid,multigrid_mixed`` (issue 17, point 1);
+- ``multigrid_edge`` / ``multigrid_noedge``: with / without the stiff-edge blocks (``edge_blocks``,
+  the default since session 8: exact 2 × 2 solves on the node pairs that a staircase's convex-corner
+  stiff edges couple; :func:`warpmic.stokes.multigrid.stiff_edge_sets`);
 - ``direct``: scipy's sparse LU, where it fits (2D up to 256², 3D up to 24³), the reference for
   the velocity error ``err_v`` = max |v − v_direct| / max |v_direct| of each iterative row.
 
@@ -71,6 +74,8 @@ METHOD_OPTIONS = {
     "multigrid_mixed": dict(method="multigrid", precision="mixed"),
     "multigrid_wbfbt": dict(method="multigrid", schur="wbfbt", schur_cycles=4),  # w-BFBT Schur (session 7)
     "multigrid_lsc": dict(method="multigrid", schur="lsc", schur_cycles=4),  # BFBT scaled by diag A
+    "multigrid_edge": dict(method="multigrid", edge_blocks=True),  # stiff-edge blocks (session 8; the default)
+    "multigrid_noedge": dict(method="multigrid", edge_blocks=False),  # the session-7 default
     "direct": dict(method="direct"),
 }
 RADIUS = {2: 0.05, 3: 0.075}  # 6.4 cells at 128², 2.4 cells at 32³

@@ -35,8 +35,12 @@ edges and corners of the sampled sphere).
 
     nice -n 10 python benchmarks/stokes_levers.py --sizes 16,24,32 --means staircase,harmonic
     nice -n 10 python benchmarks/stokes_levers.py --sizes 16,24 --spectrum --levers none
+    nice -n 10 python benchmarks/stokes_levers.py --sizes 40 --means staircase --levers none --vcycle-modes off,on --k 8
 
-Results: ``benchmarks/results/stokes_levers_<device>_float64_<date><suffix>.{csv,json}``.
+``--vcycle-modes``: the slowest error modes of the production velocity solve (:func:`vcycle_modes`).
+
+Results: ``benchmarks/results/stokes_levers_<device>_float64_<date><suffix>.{csv,json}`` (and
+``_spectrum.json``, ``_vcycle_modes.json``).
 """
 
 from __future__ import annotations
@@ -319,6 +323,31 @@ def spectrum(problem: Problem, *, k: int, dense_max: int) -> tuple[dict, np.ndar
     return row, bulk
 
 
+def vcycle_modes(problem: Problem, *, k: int, edge_blocks: bool) -> dict:
+    """The ``k`` largest eigenvalues of the velocity solve's error operator I − M⁻¹A (ARPACK; M⁻¹ the
+    production deflated V-cycle, with or without the stiff-edge blocks) and where their vectors
+    live: energy inside (r < R − h), on the interface band and outside, the participation (nodes
+    carrying the mode) and r / R of the largest entry."""
+    problem.mg = MultigridPreconditioner(problem.system, edge_blocks=edge_blocks)
+    problem.lumped = problem.mg.schur_inv.numpy().astype(np.float64).ravel()
+    nv, grid = problem.nv, problem.grid
+    op = spla.LinearOperator((nv, nv), matvec=lambda x: x - problem.mg_velocity(problem.A @ x), dtype=np.float64)
+    t0 = time.perf_counter()
+    values, vectors = spla.eigs(op, k=k, which="LM", tol=1e-4)
+    seconds = time.perf_counter() - t0
+    radius = np.concatenate([np.sqrt(sum((xi - c) ** 2 for xi, c in zip(grid.mesh(at), CENTRE))).ravel()
+                             for at in ("vx", "vy", "vz")])
+    h = grid.spacing[0]
+    modes = []
+    for i in np.argsort(-np.abs(values)):
+        e = np.real(vectors[:, i]) ** 2
+        e /= e.sum()
+        modes.append(dict(value=float(np.real(values[i])), inside=float(e[radius < R - h].sum()),
+                          interface=float(e[np.abs(radius - R) <= h].sum()), outside=float(e[radius > R + h].sum()),
+                          participation=float(1.0 / np.sum(e**2)), peak_r_over_R=float(radius[np.argmax(e)] / R)))
+    return dict(n=problem.n, mean=problem.mean, edge_blocks=edge_blocks, seconds=seconds, modes=modes)
+
+
 def main() -> None:
     parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     parser.add_argument("--device", default="cpu")
@@ -332,11 +361,13 @@ def main() -> None:
     parser.add_argument("--k", type=int, default=12)
     parser.add_argument("--dense-max", type=int, default=4096)
     parser.add_argument("--suffix", default="")
+    parser.add_argument("--vcycle-modes", default="", help="'off', 'on' or 'off,on': the V-cycle's slowest error "
+                        "modes without / with the stiff-edge blocks (--k of them)")
     args = parser.parse_args()
     wp.init()
     device = wp.get_device(args.device)
     levers = [] if args.levers == "none" else args.levers.split(",")
-    rows, spectra = [], []
+    rows, spectra, modes = [], [], []
     for mean in args.means.split(","):
         for n in (int(v) for v in args.sizes.split(",")):
             problem = Problem(n, mean, device)
@@ -349,6 +380,13 @@ def main() -> None:
                     row.update(factor_seconds=problem.factor_seconds, factor_nnz=problem.factor_nnz)
                 rows.append(row)
                 print({k: (f"{v:.3g}" if isinstance(v, float) else v) for k, v in row.items()}, flush=True)
+            for blocks in (v for v in args.vcycle_modes.split(",") if v):
+                row = vcycle_modes(problem, k=args.k, edge_blocks=blocks == "on")
+                modes.append(row)
+                print(f"V-cycle modes n={n} {mean} edge_blocks={blocks}:", flush=True)
+                for mode in row["modes"]:
+                    print("   ", {key: round(v, 4) for key, v in mode.items()}, flush=True)
+                problem.mg = None
             if args.spectrum:
                 row, _ = spectrum(problem, k=args.k, dense_max=args.dense_max)
                 spectra.append(row)
@@ -364,6 +402,8 @@ def main() -> None:
         write_table(str(RESULTS / stem), rows, meta, fieldnames=fields)
     if spectra:
         write_json(str(RESULTS / f"{stem}_spectrum.json"), dict(meta=meta, spectra=spectra))
+    if modes:
+        write_json(str(RESULTS / f"{stem}_vcycle_modes.json"), dict(meta=meta, vcycle_modes=modes))
 
 
 if __name__ == "__main__":

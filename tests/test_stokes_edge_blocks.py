@@ -126,3 +126,24 @@ def test_edge_blocks_option_is_checked():
     grid = wm.Grid((8, 8, 8), (1.0,) * 3, device="cpu")
     with pytest.raises(ValueError, match="edge_blocks"):
         wm.solve_stokes(grid, viscosity=1.0, density=1.0, edge_blocks="yes")
+
+
+def test_default_edge_blocks_cut_the_multisinker_count():
+    """2D 64², 8 staircase sinkers at Δη = 1e6 (benchmarks/multisinker.py's case): 46 iterations
+    without the blocks, 27 with them, the default since session 8 (catches a default that loses
+    them, or blocks that stop reaching the velocity solve)."""
+    import warnings
+
+    from warpmic.analytical import MultiSinker
+
+    scene = MultiSinker(2, 8, contrast=1e6, radius=0.05, seed=0)
+    grid = wm.Grid((64, 64), (1.0, 1.0), device="cpu")
+    counts = {}
+    for option in ({}, {"edge_blocks": False}):
+        with warnings.catch_warnings():
+            warnings.simplefilter("ignore", wm.stokes.StokesFloorWarning)
+            sol = wm.solve_stokes(grid, viscosity=scene.viscosity, density=scene.density, rtol=1e-8, **option)
+        assert sol.residual <= max(1e-8, sol.floor)
+        counts[bool(option)] = sol.iterations
+    assert counts[False] <= 32
+    assert counts[True] >= 40

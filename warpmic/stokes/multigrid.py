@@ -53,6 +53,22 @@ centre-only face weights) and the geometric / harmonic / maximum coarse viscosit
 (benchmarks/results/README.md, session 6). The non-diagonal BFBT approximations (option
 ``schur``, below) do not change that either.
 
+Session 8 separated the two levers (``benchmarks/stokes_levers.py``: the assembled K, scipy, the
+staircase / smoothed sphere at 1e6): with the velocity block solved exactly (sparse LU, or CG with
+this cycle to 1e-10) and the lumped Schur diagonal the outer counts are 11 / 12 / 14 / 16 at 16³ /
+24³ / 32³ / 40³ (staircase; smoothed 10 / 13 / 14 / 16) against the default's 18 / 18 / 23 / 34 (16 /
+19 / 24 / 22), and the lumped-preconditioned Schur complement has condition number 2.6 / 3.2 at
+16³ / 24³ with no isolated outliers, so the excess and the spikes are the velocity solve's. The
+40³ spike is five error modes that the cycle contracts by 0.9999 only: pairs of velocity nodes on
+no stiff cell's face that one convex-corner stiff edge couples (:func:`stiff_edge_sets`; the
+staircase sphere has them at 40³, 64³ and 96³ only). ``edge_blocks=True`` solves those 2 × 2 blocks
+exactly before and after the deflated cycle (x₁ = B b, x₂ = x₁ + M(b − A x₁), x = x₂ + B(b − A x₂);
+:meth:`MultigridPreconditioner._setup_edge_blocks`): staircase sphere 40³ 34 → 23, 64³ 43 → 30;
+multi-sinkers (8, Δη = 1e6) 2D 64² 46 → 27, 3D 16³ 105 → 30; identical iterates where there are no
+such pairs. On by default since session 8 (``edge_blocks=False``: the previous velocity solve).
+The growth without the pairs (23 at 32³ against 36 at 128³ on the GPU, where the staircase has
+none) is not theirs, so the bound is still not met.
+
 Schur options (``schur``, session 7): ``"lumped"`` (default) is the diagonal above; ``"wbfbt"`` and
 ``"lsc"`` are the BFBT approximation (Elman et al. 2006; Rudi, Stadler & Ghattas 2017)
 
@@ -433,7 +449,7 @@ class MultigridPreconditioner:
     schur = "lumped"  # class defaults, for subclasses that build their levels without this __init__
     schur_cycles = 4  # (the distributed preconditioner of warpmic.parallel)
     _bfbt = None
-    edge_blocks = False
+    edge_blocks = False  # (the distributed preconditioner keeps the plain velocity solve)
     _edge = None
 
     def __init__(self, system: StokesSystem, *, smoothing_steps: int = 4, coarsest_size: int = 1500,
@@ -442,7 +458,7 @@ class MultigridPreconditioner:
                  inner_iterations: int | None = None, smoothing_growth: int = 1, deflate: bool | str = "auto",
                  use_cuda_graph: bool = True, precision: str = "working", fused: bool = False,
                  reuse_tolerance: float = 0.1, schur: str = "lumped", schur_cycles: int = 4,
-                 edge_blocks: bool = False) -> None:
+                 edge_blocks: bool = True) -> None:
         if edge_blocks not in (True, False):
             raise ValueError(f"edge_blocks must be True or False, got {edge_blocks!r}")
         self.edge_blocks = bool(edge_blocks)
@@ -474,7 +490,7 @@ class MultigridPreconditioner:
                 self._system32, smoothing_steps=smoothing_steps, coarsest_size=coarsest_size, max_levels=max_levels,
                 eigen_iterations=eigen_iterations, viscosity_mean=viscosity_mean, cycle=cycle,
                 chebyshev_interval=chebyshev_interval, inner_iterations=1, smoothing_growth=smoothing_growth,
-                deflate=False, use_cuda_graph=False, fused=fused)
+                deflate=False, use_cuda_graph=False, fused=fused, edge_blocks=False)
             max_levels = 1
         self.system = system
         self.reuse_tolerance = float(reuse_tolerance)
@@ -626,10 +642,14 @@ class MultigridPreconditioner:
                 self.deflation_setups += 1
         else:
             self._deflation = None
-        if self.edge_blocks:
-            self._setup_edge_blocks()
+        if self.edge_blocks:  # kept under ``reuse`` as the deflation is (a fixed map either way)
+            eta = system.eta_np
+            edge_eta = getattr(self, "_edge_eta", None)
+            if not reuse or edge_eta is None or _log_change(edge_eta, eta) > math.log1p(self.reuse_tolerance):
+                self._setup_edge_blocks()
+                self._edge_eta = {at: v.copy() for at, v in eta.items()}
         self._tape = None  # the recorded launches carry this refresh's Chebyshev coefficients
-        baked = (self.deflation_setups, self._deflation is None, getattr(self, "edge_setups", 0))
+        baked = (self.deflation_setups, self._deflation is None, getattr(self, "edge_setups", 0), self._edge is None)
         if not self._device_coefficients or baked != self._baked:  # graphs holding these launches: captured again
             self._graph = None
             self.generation = getattr(self, "generation", 0) + 1
@@ -775,28 +795,40 @@ class MultigridPreconditioner:
         per slot, e the sum of the unit vectors of that slot's rows."""
         self._edge = None
         sets = stiff_edge_sets(self.system)
-        self.edge_setups = getattr(self, "edge_setups", 0) + 1
         if sets is None:
             return
+        # counted only where there are blocks: captured graphs that hold none survive the refresh
+        self.edge_setups = getattr(self, "edge_setups", 0) + 1
         system, grid = self.system, self.system.grid
         sc, dev = grid.scalar, grid.device
         top = self.levels[0]
-        # node positions in cells, for the colouring
-        pos = np.zeros((system.velocity_size, system.dim))
-        for d in range(system.dim):
-            mesh = grid.mesh(_COMPONENTS[d])
-            for a in range(system.dim):
-                pos[system.offsets[d]: system.offsets[d + 1], a] = (mesh[a].ravel() - grid.origin[a]) / grid.spacing[a]
         used = sets >= 0
-        members = pos[np.where(used, sets, sets[:, :1])]  # (sets, s, dim), pads at the first node
+        rows = np.where(used, sets, sets[:, :1]).ravel()  # pads at the set's first node
+        members = np.zeros((rows.size, system.dim))  # the nodes' positions in cells, for the colouring
+        component = np.searchsorted(system.offsets, rows, side="right") - 1
+        for d in range(system.dim):
+            at = component == d
+            index = np.unravel_index(rows[at] - system.offsets[d], system.shapes[d])
+            members[at] = np.stack(index, -1) + np.array(grid.offset(_COMPONENTS[d]))
+        members = members.reshape(sets.shape + (system.dim,))
         corner = np.floor(members.min(axis=1)).astype(int)
-        extent = (members.max(axis=1) - members.min(axis=1)).max(axis=1)
         # a compact set lies in [corner, corner + 2) cells; two whose corners differ by 4 along an
         # axis are 2 cells apart there, beyond the stencil's one
-        compact = extent <= 1.0
-        colour = np.where(compact, np.ravel_multi_index(tuple((corner % 4).T), (4,) * system.dim), -1)
-        lonely = np.flatnonzero(~compact)  # wider sets: a class each
-        colour[lonely] = 4**system.dim + np.arange(lonely.size)
+        extent = (members.max(axis=1) - members.min(axis=1)).max(axis=1)
+        # greedy classes: a set joins the first class none of whose sets has its corner within 3 cells
+        # along every axis (wider sets: a class each)
+        colour = np.full(sets.shape[0], -1)
+        classes: list[list[int]] = []
+        for c in range(sets.shape[0]):
+            if extent[c] <= 1.0:
+                for k, members_k in enumerate(classes):
+                    if members_k[0] >= 0 and np.all(np.abs(corner[members_k] - corner[c]).max(axis=1) >= 4):
+                        members_k.append(c)
+                        colour[c] = k
+                        break
+            if colour[c] < 0:
+                classes.append([c] if extent[c] <= 1.0 else [-1])
+                colour[c] = len(classes) - 1
         size = sets.shape[1]
         blocks = np.zeros((sets.shape[0], size, size))
         probe, product = wp.zeros_like(top.x), wp.zeros_like(top.x)
