@@ -64,8 +64,8 @@ no stiff cell's face that one convex-corner stiff edge couples (:func:`stiff_edg
 staircase sphere has them at 40³, 64³ and 96³ only). ``edge_blocks=True`` solves those 2 × 2 blocks
 exactly before and after the deflated cycle (x₁ = B b, x₂ = x₁ + M(b − A x₁), x = x₂ + B(b − A x₂);
 :meth:`MultigridPreconditioner._setup_edge_blocks`): staircase sphere 40³ 34 → 23, 64³ 43 → 30;
-multi-sinkers (8, Δη = 1e6) 2D 64² 46 → 27, 3D 16³ 105 → 30; identical iterates where there are no
-such pairs. On by default since session 8 (``edge_blocks=False``: the previous velocity solve).
+multi-sinkers (8, Δη = 1e6) 2D 64² 46 → 27, 128² 50 → 32, 3D 16³ 105 → 30, 32³ 89 → 24; identical
+iterates where there are no such pairs. On by default since session 8 (``edge_blocks=False``: the previous velocity solve).
 The growth without the pairs (23 at 32³ against 36 at 128³ on the GPU, where the staircase has
 none) is not theirs, so the bound is still not met.
 
