@@ -53,6 +53,22 @@ centre-only face weights) and the geometric / harmonic / maximum coarse viscosit
 (benchmarks/results/README.md, session 6). The non-diagonal BFBT approximations (option
 ``schur``, below) do not change that either.
 
+Session 8 separated the two levers (``benchmarks/stokes_levers.py``: the assembled K, scipy, the
+staircase / smoothed sphere at 1e6): with the velocity block solved exactly (sparse LU, or CG with
+this cycle to 1e-10) and the lumped Schur diagonal the outer counts are 11 / 12 / 14 / 16 at 16³ /
+24³ / 32³ / 40³ (staircase; smoothed 10 / 13 / 14 / 16) against the default's 18 / 18 / 23 / 34 (16 /
+19 / 24 / 22), and the lumped-preconditioned Schur complement has condition number 2.6 / 3.2 at
+16³ / 24³ with no isolated outliers, so the excess and the spikes are the velocity solve's. The
+40³ spike is five error modes that the cycle contracts by 0.9999 only: pairs of velocity nodes on
+no stiff cell's face that one convex-corner stiff edge couples (:func:`stiff_edge_sets`; the
+staircase sphere has them at 40³, 64³ and 96³ only). ``edge_blocks=True`` solves those 2 × 2 blocks
+exactly before and after the deflated cycle (x₁ = B b, x₂ = x₁ + M(b − A x₁), x = x₂ + B(b − A x₂);
+:meth:`MultigridPreconditioner._setup_edge_blocks`): staircase sphere 40³ 34 → 23, 64³ 43 → 30;
+multi-sinkers (8, Δη = 1e6) 2D 64² 46 → 27, 128² 50 → 32, 3D 16³ 105 → 30, 32³ 89 → 24; identical
+iterates where there are no such pairs. On by default since session 8 (``edge_blocks=False``: the previous velocity solve).
+The growth without the pairs (23 at 32³ against 36 at 128³ on the GPU, where the staircase has
+none) is not theirs, so the bound is still not met.
+
 Schur options (``schur``, session 7): ``"lumped"`` (default) is the diagonal above; ``"wbfbt"`` and
 ``"lsc"`` are the BFBT approximation (Elman et al. 2006; Rudi, Stadler & Ghattas 2017)
 
@@ -346,6 +362,89 @@ def rigid_body_basis(system: StokesSystem, *, contrast: float = 100.0, max_bodie
     return index, body, values
 
 
+def stiff_edge_sets(system: StokesSystem, *, contrast: float = 100.0, max_size: int = 8) -> np.ndarray | None:
+    """The velocity rows that stiff shear nodes couple but no stiff cell holds, grouped by the stiff
+    edges they share: an int32 array (sets × s), each row one set (−1 pads), or None when there are none.
+
+    A staircase body (every coefficient location inside or out: ``benchmarks/stokes.py``'s sphere)
+    samples η_s on the edges and η_n at the centres separately, so at its convex corners a stiff
+    edge (η_s > √(η_min η_max), as :func:`rigid_body_basis` splits) can have velocity nodes on no
+    stiff cell's face. Such a node's diagonal is the stiff edge's (~Δη/h²), but the combinations of
+    two such nodes that leave the edge's shear rate ε̇_dj = ½(∂v_d/∂x_j + ∂v_j/∂x_d) zero are resisted
+    only by the weak fluid: near-null modes of D⁻¹A that are neither a body's rigid motions (the
+    deflation) nor smooth (the coarse levels), so the V-cycle leaves them almost untouched (3D
+    staircase sphere at 40³, Δη = 1e6: five error modes with contraction 0.9999, on the 8 diagonal
+    corners; ``benchmarks/stokes_levers.py``). Sets: the connected groups of such nodes, two nodes
+    joined when one stiff edge touches both; single nodes are left out (their block is the
+    diagonal, which the smoother already has: measured no gain), and so are sets larger than
+    ``max_size`` and Dirichlet wall rows.
+    """
+    from scipy.sparse import coo_matrix
+    from scipy.sparse.csgraph import connected_components
+
+    dim = system.dim
+    eta = system.eta_np["centers"]
+    lo, hi = float(eta.min()), float(eta.max())
+    if hi < contrast * lo:
+        return None
+    threshold = math.sqrt(lo * hi)
+    cells = eta > threshold
+    nv = system.velocity_size
+    held = np.zeros(nv, dtype=bool)  # on a stiff cell's face, or a Dirichlet wall row
+    for d in range(dim):
+        pad = [(0, 0)] * dim
+        pad[d] = (1, 1)
+        padded = np.pad(cells, pad)
+        m = padded.shape[d]
+        face = np.take(padded, range(m - 1), d) | np.take(padded, range(1, m), d)
+        wall = np.zeros(system.shapes[d], dtype=bool)
+        wall[(slice(None),) * d + (0,)] = True
+        if d != system.open_axis:
+            wall[(slice(None),) * d + (-1,)] = True
+        held[system.offsets[d]: system.offsets[d + 1]] = (face | wall).ravel()
+    unit = np.eye(dim, dtype=int)
+
+    def rows(d: int, m: np.ndarray) -> np.ndarray:
+        shape = np.array(system.shapes[d])
+        ok = np.all((m >= 0) & (m < shape), axis=1)
+        out = np.full(m.shape[0], -1, dtype=np.int64)
+        out[ok] = system.offsets[d] + np.ravel_multi_index(tuple(m[ok].T), system.shapes[d])
+        return out
+
+    links = []
+    for d in range(dim):
+        for j in range(d + 1, dim):
+            e = np.argwhere(system.eta_np[shear_location(dim, d, j)] > threshold)
+            if e.size == 0:
+                continue
+            # the four nodes of the edge e's shear stress σ_dj (assembly.py): v_d at e, e − e_j; v_j at e, e − e_d
+            nodes = np.stack([rows(d, e), rows(d, e - unit[j]), rows(j, e), rows(j, e - unit[d])], 1)
+            free = (nodes >= 0) & ~held[np.maximum(nodes, 0)]
+            for a in range(4):
+                for b in range(a + 1, 4):
+                    both = free[:, a] & free[:, b]
+                    links.append(nodes[both][:, [a, b]])
+    if not links:
+        return None
+    links = np.concatenate(links)
+    if links.shape[0] == 0:
+        return None
+    graph = coo_matrix((np.ones(links.shape[0]), (links[:, 0], links[:, 1])), shape=(nv, nv))
+    _, label = connected_components(graph, directed=False)
+    members = np.unique(links)
+    order = np.argsort(label[members], kind="stable")
+    members = members[order]
+    groups = np.split(members, np.flatnonzero(np.diff(label[members])) + 1)
+    groups = [g for g in groups if 2 <= g.size <= max_size]
+    if not groups:
+        return None
+    size = max(g.size for g in groups)
+    out = np.full((len(groups), size), -1, dtype=np.int32)
+    for c, g in enumerate(groups):
+        out[c, : g.size] = g
+    return out
+
+
 class MultigridPreconditioner:
     """V-cycle on the velocity block plus the Schur-complement pressure scaling (module doc).
 
@@ -357,6 +456,8 @@ class MultigridPreconditioner:
     _bfbt = None
     schur_fssa = False  # the FSSA translation mode (.fssa_schur; issue 13): set by __init__, None until a refresh
     _fssa_mode = None
+    edge_blocks = False  # (the distributed preconditioner keeps the plain velocity solve)
+    _edge = None
 
     def __init__(self, system: StokesSystem, *, smoothing_steps: int = 4, coarsest_size: int = 1500,
                  max_levels: int = 20, eigen_iterations: int = 20, viscosity_mean: str = "arithmetic",
@@ -364,8 +465,12 @@ class MultigridPreconditioner:
                  inner_iterations: int | None = None, smoothing_growth: int = 1, deflate: bool | str = "auto",
                  use_cuda_graph: bool = True, precision: str = "working", fused: bool = False,
                  reuse_tolerance: float = 0.1, schur: str = "lumped", schur_cycles: int = 4,
-                 schur_fssa: bool = True) -> None:
+                 schur_fssa: bool = True, edge_blocks: bool = True) -> None:
         self.schur_fssa = bool(schur_fssa)  # with FSSA on: the lumped Ŝ⁻¹ plus its translation mode (.fssa_schur)
+        if edge_blocks not in (True, False):
+            raise ValueError(f"edge_blocks must be True or False, got {edge_blocks!r}")
+        self.edge_blocks = bool(edge_blocks)
+        self._edge = None  # the stiff-edge blocks (:meth:`_setup_edge_blocks`)
         if schur not in SCHUR:
             raise ValueError(f"schur must be one of {SCHUR}, got {schur!r}")
         self.schur = schur
@@ -393,7 +498,7 @@ class MultigridPreconditioner:
                 self._system32, smoothing_steps=smoothing_steps, coarsest_size=coarsest_size, max_levels=max_levels,
                 eigen_iterations=eigen_iterations, viscosity_mean=viscosity_mean, cycle=cycle,
                 chebyshev_interval=chebyshev_interval, inner_iterations=1, smoothing_growth=smoothing_growth,
-                deflate=False, use_cuda_graph=False, fused=fused, schur_fssa=False)
+                deflate=False, use_cuda_graph=False, fused=fused, schur_fssa=False, edge_blocks=False)
             max_levels = 1
         self.system = system
         self.reuse_tolerance = float(reuse_tolerance)
@@ -545,9 +650,17 @@ class MultigridPreconditioner:
                 self.deflation_setups += 1
         else:
             self._deflation = None
-        self._fssa_mode = fssa_schur.refresh_mode(self)  # None without FSSA (issue 13)
+        if self.edge_blocks:  # kept under ``reuse`` as the deflation is (a fixed map either way)
+            eta = system.eta_np
+            edge_eta = getattr(self, "_edge_eta", None)
+            if not reuse or edge_eta is None or _log_change(edge_eta, eta) > math.log1p(self.reuse_tolerance):
+                self._setup_edge_blocks()
+                self._edge_eta = {at: v.copy() for at, v in eta.items()}
+        self._fssa_mode = fssa_schur.refresh_mode(self)  # None without FSSA (issue 13); after the edge blocks: its
+        # V-cycle PCG for u = −A⁻¹Gz uses them
         self._tape = None  # the recorded launches carry this refresh's Chebyshev coefficients
-        baked = (self.deflation_setups, self._deflation is None, self._fssa_mode is None)
+        baked = (self.deflation_setups, self._deflation is None, self._fssa_mode is None,
+                 getattr(self, "edge_setups", 0), self._edge is None)
         if not self._device_coefficients or baked != self._baked:  # graphs holding these launches: captured again
             self._graph = None
             self.generation = getattr(self, "generation", 0) + 1
@@ -686,6 +799,79 @@ class MultigridPreconditioner:
         df["bodies"] = m // k
         self._deflation = df
 
+    def _setup_edge_blocks(self) -> None:
+        """The stiff-edge sets (:func:`stiff_edge_sets`) and the inverses of their blocks of A, read
+        off the matrix-free operator by probing: the sets of one colour class (their nodes at least 2
+        cells from every other set's of the class; the stencil reaches one) share one product A e
+        per slot, e the sum of the unit vectors of that slot's rows."""
+        self._edge = None
+        sets = stiff_edge_sets(self.system)
+        if sets is None:
+            return
+        # counted only where there are blocks: captured graphs that hold none survive the refresh
+        self.edge_setups = getattr(self, "edge_setups", 0) + 1
+        system, grid = self.system, self.system.grid
+        sc, dev = grid.scalar, grid.device
+        top = self.levels[0]
+        used = sets >= 0
+        rows = np.where(used, sets, sets[:, :1]).ravel()  # pads at the set's first node
+        members = np.zeros((rows.size, system.dim))  # the nodes' positions in cells, for the colouring
+        component = np.searchsorted(system.offsets, rows, side="right") - 1
+        for d in range(system.dim):
+            at = component == d
+            index = np.unravel_index(rows[at] - system.offsets[d], system.shapes[d])
+            members[at] = np.stack(index, -1) + np.array(grid.offset(_COMPONENTS[d]))
+        members = members.reshape(sets.shape + (system.dim,))
+        corner = np.floor(members.min(axis=1)).astype(int)
+        # a compact set lies in [corner, corner + 2) cells; two whose corners differ by 4 along an
+        # axis are 2 cells apart there, beyond the stencil's one
+        extent = (members.max(axis=1) - members.min(axis=1)).max(axis=1)
+        # greedy classes: a set joins the first class none of whose sets has its corner within 3 cells
+        # along every axis (wider sets: a class each)
+        colour = np.full(sets.shape[0], -1)
+        classes: list[list[int]] = []
+        for c in range(sets.shape[0]):
+            if extent[c] <= 1.0:
+                for k, members_k in enumerate(classes):
+                    if members_k[0] >= 0 and np.all(np.abs(corner[members_k] - corner[c]).max(axis=1) >= 4):
+                        members_k.append(c)
+                        colour[c] = k
+                        break
+            if colour[c] < 0:
+                classes.append([c] if extent[c] <= 1.0 else [-1])
+                colour[c] = len(classes) - 1
+        size = sets.shape[1]
+        blocks = np.zeros((sets.shape[0], size, size))
+        probe, product = wp.zeros_like(top.x), wp.zeros_like(top.x)
+        for c in np.unique(colour):
+            chosen = np.flatnonzero(colour == c)
+            for k in range(size):
+                rows = sets[chosen, k]
+                live = rows >= 0
+                if not live.any():
+                    continue
+                e = np.zeros(system.velocity_size, dtype=grid.dtype)
+                e[rows[live]] = 1.0
+                probe.assign(e)
+                top.apply_A(probe, product)
+                y = product.numpy().astype(np.float64)
+                blocks[chosen[live], :, k] = np.where(used[chosen[live]], y[sets[chosen[live]]], 0.0)
+        pad = ~used[:, :, None] | ~used[:, None, :]
+        eye = np.broadcast_to(np.eye(size), blocks.shape)
+        blocks = np.where(pad, eye, 0.5 * (blocks + blocks.transpose(0, 2, 1)))
+        inverse = np.where(pad, 0.0, np.linalg.inv(blocks))
+        n = system.velocity_size
+        self._edge = dict(index=wp.array(sets, dtype=wp.int32, device=dev),
+                          inverse=wp.array(inverse.astype(grid.dtype), dtype=sc, device=dev),
+                          b=wp.zeros(n, dtype=sc, device=dev), x=wp.zeros(n, dtype=sc, device=dev),
+                          sets=sets.shape[0])
+
+    def _edge_solve(self, r: wp.array, x: wp.array) -> None:
+        """x += B r, B the stiff-edge blocks' inverses (device only: capturable)."""
+        eb = self._edge
+        tape.launch(MK.block_kernel(self.system.grid.scalar), dim=eb["sets"], inputs=[eb["index"], eb["inverse"], r, x],
+                    device=self.system.grid.device)
+
     def _deflate(self, r: wp.array, x: wp.array) -> None:
         """x += Z E⁻¹ Zᵀ r (device only: capturable)."""
         df = self._deflation
@@ -700,6 +886,26 @@ class MultigridPreconditioner:
         tape.launch(add, dim=entries, inputs=[df["index"], df["body"], df["values"], df["y"], x], device=dev)
 
     def _velocity_solve(self) -> None:
+        """levels[0].x ≈ A⁻¹ levels[0].b: :meth:`_deflated_solve`, between two stiff-edge block
+        corrections with ``edge_blocks`` (x₁ = B b, x₂ = x₁ + M(b − A x₁), x = x₂ + B(b − A x₂))."""
+        if self._edge is None:
+            self._deflated_solve()
+            return
+        top, eb = self.levels[0], self._edge
+        sc = self.system.grid.scalar
+        tape.run(lambda: wp.copy(eb["b"], top.b))
+        tape.run(eb["x"].zero_)
+        self._edge_solve(eb["b"], eb["x"])
+        top.apply_A(eb["x"], top.b, alpha=-1.0, y=eb["b"], beta=1.0)
+        self._deflated_solve()
+        tape.launch(K.vector_kernels(sc).axpby, dim=top.x.shape[0], inputs=[sc(1.0), top.x, sc(1.0), eb["x"], eb["x"]],
+                    device=top.x.device)
+        top.apply_A(eb["x"], top.r, alpha=-1.0, y=eb["b"], beta=1.0)
+        self._edge_solve(top.r, eb["x"])
+        tape.run(lambda: wp.copy(top.x, eb["x"]))
+        tape.run(lambda: wp.copy(top.b, eb["b"]))
+
+    def _deflated_solve(self) -> None:
         """levels[0].x ≈ A⁻¹ levels[0].b: one V-cycle, between two deflation corrections when the
         problem has stiff bodies (x₁ = Q b, x₂ = x₁ + V(b − A x₁), x = x₂ + Q (b − A x₂), Q = Z E⁻¹ Zᵀ)."""
         top = self.levels[0]
@@ -1039,7 +1245,7 @@ def default_restart(size: int, itemsize: int, *, flexible: bool = False, budget_
 
 _PRECONDITIONER_OPTIONS = ("smoothing_steps", "coarsest_size", "viscosity_mean", "cycle", "chebyshev_interval",
                            "eigen_iterations", "inner_iterations", "smoothing_growth", "deflate", "use_cuda_graph",
-                           "precision", "fused", "reuse_tolerance", "schur", "schur_cycles", "schur_fssa")
+                           "precision", "fused", "reuse_tolerance", "schur", "schur_cycles", "schur_fssa", "edge_blocks")
 
 
 def preconditioner_options(options: dict) -> dict:
