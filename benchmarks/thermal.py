@@ -335,6 +335,15 @@ def busse(args, meta) -> list[dict]:
     return rows
 
 
+def fourth_order_nusselt(T: np.ndarray, w: np.ndarray, hz: float) -> tuple[float, float]:
+    """Top and bottom Nu of nodal T (vertical axis last; ΔT = H = 1) from the fourth-order wall gradient
+    −∂T/∂z = (8 (T_1 − T_w) − (T_2 − T_w)) / (6 h) into the fluid (the five-point derivative of the odd extension
+    about the wall: order 4 where ∂²T/∂z² = 0 there), ``w`` the normalised trapezoidal weights along the wall."""
+    top = float((w * (8.0 * (T[..., -2] - T[..., -1]) - (T[..., -3] - T[..., -1]))).sum() / (6.0 * hz))
+    bottom = float(-(w * (8.0 * (T[..., 1] - T[..., 0]) - (T[..., 2] - T[..., 0]))).sum() / (6.0 * hz))
+    return top, bottom
+
+
 def field_from_file(path: str):
     """T(x, y[, z]) (multilinear) of a nodal field saved by ``--eulerian`` (``*_T.npz``: T, x, y[, z])."""
     from scipy.interpolate import RegularGridInterpolator
@@ -698,11 +707,8 @@ class EulerianConvection:
         lw[[0, -1]] = 0.5
         out = {"nusselt": float(-(w * (T[..., -1] - T[..., -2])).sum() / hz),
                "nusselt_bottom": float(-(w * (T[..., 1] - T[..., 0])).sum() / hz),
-               "nusselt_volume": float(1.0 + (lw * layers).sum() / lw.sum()), "vrms": vrms,
-               # the fourth-order wall gradient, −∂T/∂z = (8 (T_1 − T_w) − (T_2 − T_w)) / (6 h) into the fluid
-               # (the five-point derivative of the odd extension about the wall: order 4 where ∂²T/∂z² = 0 there)
-               "nusselt_fourth": float((w * (8.0 * (T[..., -2] - T[..., -1]) - (T[..., -3] - T[..., -1]))).sum() / (6.0 * hz)),
-               "nusselt_fourth_bottom": float(-(w * (8.0 * (T[..., 1] - T[..., 0]) - (T[..., 2] - T[..., 0]))).sum() / (6.0 * hz))}
+               "nusselt_volume": float(1.0 + (lw * layers).sum() / lw.sum()), "vrms": vrms}
+        out["nusselt_fourth"], out["nusselt_fourth_bottom"] = fourth_order_nusselt(T, w, hz)
         if d == 3:
             x, y, _ = self.coords
             mid = T[:, :, T.shape[2] // 2]

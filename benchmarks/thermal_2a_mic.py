@@ -1,0 +1,155 @@
+"""Blankenbach 2a by the marker-in-cell temperature cycle: where the MIC values go from an accurate start.
+
+Each run builds the thermal-convection scene's 2a (η = exp(−ln(1000) T), Ra 1e4) at ``--cells``, starts the
+markers from an Eulerian steady state (``--start-file``, a ``benchmarks/thermal.py --eulerian`` ``*_T.npz``), and
+steps it, logging every ``--log-every`` steps (means of the steps since the last log):
+
+- Nu by the scene's two-point wall flux (the model's ``nusselt`` counter) and by the fourth-order wall gradient
+  ``nusselt_fourth`` = (8 (T_1 − T_w) − (T_2 − T_w)) / (6 h) of the same nodal T (benchmarks/thermal.py's
+  Eulerian diagnostic), top and bottom, and Nu_V = 1 + ⟨v_z T⟩ (the scene's ``volume_nusselt``);
+- v_rms, the mean nodal T, the marker T range, and the rms of marker T minus the nodal T at the markers (the
+  sub-grid part the grid does not see);
+- the fewest and most markers in a cell, dt.
+
+``--variant NAME=OPTIONS`` (repeatable) runs the same start with scene/model options changed, e.g.
+``courant:0.5``, ``transfer:increments``, ``subgrid_diffusion:0.3``, ``viscosity_average:harmonic``, ``per_cell:6``; OPTIONS are
+``key:value`` pairs joined by ``;``. Results: ``thermal_2a_mic_probe_<device>_<dtype>_<date><tag>.json``.
+
+    PYTHONPATH=$PWD python3 benchmarks/thermal_2a_mic.py --cells 32 --steps 300 --log-every 25 \\
+        --start-file benchmarks/results/thermal_2a_eulerian_cpu_float64_2026-12-16_s8_order4_64_T.npz \\
+        --variant default= --variant increments=transfer:increments
+"""
+
+from __future__ import annotations
+
+import argparse
+import math
+import time
+from pathlib import Path
+
+import numpy as np
+
+from _common import device_tag, load_scene, metadata, write_json
+
+FLOAT_KEYS = ("courant", "subgrid_diffusion")
+INT_KEYS = ("per_cell",)
+
+
+def parse_options(text: str) -> dict:
+    """``key:value;key:value`` → dict (floats for the numeric keys)."""
+    out = {}
+    for item in filter(None, (s.strip() for s in text.split(";"))):
+        key, _, value = item.partition(":")
+        if not value:
+            raise ValueError(f"variant option {item!r} is not key:value")
+        out[key] = float(value) if key in FLOAT_KEYS else int(value) if key in INT_KEYS else value
+    return out
+
+
+def build(scene, cells: int, start, options: dict, *, device: str, per_cell: int):
+    thermal = {k: options[k] for k in ("transfer", "subgrid_diffusion") if k in options} or None
+    return scene.build("2a", cells, device=device, per_cell=options.get("per_cell", per_cell), courant=options.get("courant", scene.COURANT),
+                       stokes={"method": "direct"}, thermal=thermal, initial=start,
+                       viscosity_average=options.get("viscosity_average"))
+
+
+def sample(scene, model, before: np.ndarray) -> dict:
+    """The per-step diagnostics of the module doc (host reads of the nodal T and the markers). ``before``: the
+    marker positions at the start of the step, where the temperature stage saw them (advection comes after it);
+    the marker − nodal T rms is nan where the step reordered or added markers."""
+    import warpmic as wm
+    from thermal import fourth_order_nusselt
+
+    T = model.temperature.numpy()
+    w = np.ones(T.shape[0])
+    w[[0, -1]] = 0.5
+    top4, bottom4 = fourth_order_nusselt(T, w / w.sum(), model.grid.spacing[-1])
+    markers = model.markers
+    tm = markers["T"].numpy()
+    at = markers.positions.numpy()
+    # the nodal T at the markers (bilinear, where the step's temperature stage had them), against their own T
+    same = len(before) == len(at) and not model.stage_calls.get("sort_markers", 0)
+    x, y = (before[:, d] / model.grid.spacing[d] for d in range(2)) if same else (at[:, d] / model.grid.spacing[d] for d in range(2))
+    i = np.clip(np.floor(x).astype(int), 0, T.shape[0] - 2)
+    j = np.clip(np.floor(y).astype(int), 0, T.shape[1] - 2)
+    fx, fy = x - i, y - j
+    tn = (T[i, j] * (1 - fx) * (1 - fy) + T[i + 1, j] * fx * (1 - fy) + T[i, j + 1] * (1 - fx) * fy
+          + T[i + 1, j + 1] * fx * fy)
+    cx = np.clip((at[:, 0] / model.grid.spacing[0]).astype(int), 0, model.grid.cells[0] - 1)
+    cy = np.clip((at[:, 1] / model.grid.spacing[1]).astype(int), 0, model.grid.cells[1] - 1)
+    counts = np.bincount(cx * model.grid.cells[1] + cy, minlength=model.grid.cell_count)
+    return {"nusselt": float(model.counters["nusselt"].numpy()[0]),
+            "nusselt_bottom": float(model.counters["nusselt_bottom"].numpy()[0]),
+            "nusselt_fourth": top4, "nusselt_fourth_bottom": bottom4,
+            "nusselt_volume": scene.volume_nusselt(model),
+            "vrms": math.sqrt(float(model.vrms().numpy()[0]) / wm.parallel.global_cell_count(model.grid)),
+            "mean_temperature": float(T.mean()), "marker_T_min": float(tm.min()), "marker_T_max": float(tm.max()),
+            "marker_minus_nodal_rms": float(np.sqrt(np.mean((tm - tn) ** 2))) if same else math.nan,
+            "cell_markers_min": int(counts.min()), "cell_markers_max": int(counts.max()),
+            "dt": float(model.dt.numpy()[0])}
+
+
+def run(scene, cells: int, start, options: dict, *, device: str, per_cell: int, steps: int, log_every: int,
+        max_seconds: float, name: str) -> dict:
+    model = build(scene, cells, start, options, device=device, per_cell=per_cell)
+    ref = scene.CASES["2a"]
+    log, acc, wall = [], [], time.perf_counter()
+    for step in range(1, steps + 1):
+        before = model.markers.positions.numpy().copy()
+        model.step()
+        acc.append(sample(scene, model, before))
+        if step % log_every == 0 or step == steps or time.perf_counter() - wall > max_seconds:
+            row = {"step": step, "t": model.time, "seconds": time.perf_counter() - wall}
+            for key in acc[0]:
+                vals = [a[key] for a in acc]
+                row[key] = (min(vals) if key.endswith("_min") else max(vals) if key.endswith("_max")
+                            else float(np.mean(vals)))
+            for key in ("nusselt", "nusselt_fourth", "nusselt_volume", "vrms"):
+                row[key + "_error_percent"] = 100.0 * (row[key] / ref["vrms" if key == "vrms" else "nusselt"] - 1.0)
+            log.append(row)
+            acc = []
+            print(f"{name} {cells}² step {step} t {row['t']:.5f}: Nu {row['nusselt_error_percent']:+.2f} % "
+                  f"(4th {row['nusselt_fourth_error_percent']:+.2f} %, vol {row['nusselt_volume_error_percent']:+.2f} %), "
+                  f"v_rms {row['vrms_error_percent']:+.2f} %, <T> {row['mean_temperature']:.4f}, "
+                  f"T_m [{row['marker_T_min']:.3f}, {row['marker_T_max']:.3f}], sub {row['marker_minus_nodal_rms']:.4f}, "
+                  f"cell markers [{row['cell_markers_min']}, {row['cell_markers_max']}], {row['seconds']:.0f} s", flush=True)
+            if time.perf_counter() - wall > max_seconds:
+                break
+    return {"variant": name, "cells": cells, "options": options, "seconds_per_step": log[-1]["seconds"] / log[-1]["step"],
+            "log": log}
+
+
+def main(argv=None) -> dict:
+    p = argparse.ArgumentParser(description=__doc__.split("\n\n")[0])
+    p.add_argument("--device", default="cpu")
+    p.add_argument("--cells", type=int, default=32)
+    p.add_argument("--per-cell", type=int, default=4, help="markers per axis and cell (default 4: 16 a cell)")
+    p.add_argument("--steps", type=int, default=300)
+    p.add_argument("--log-every", type=int, default=25)
+    p.add_argument("--max-seconds", type=float, default=600.0, help="wall-time budget of each variant")
+    p.add_argument("--start-file", default=None, help="an Eulerian *_T.npz (default: the published initial T)")
+    p.add_argument("--variant", action="append", default=None, help="NAME=key:value;key:value (repeatable)")
+    p.add_argument("--tag", default="")
+    p.add_argument("--results", default=str(Path(__file__).resolve().parent / "results"))
+    args = p.parse_args(argv)
+    import warpmic  # noqa: F401  (initialises Warp before the scene)
+    from thermal import field_from_file
+
+    scene = load_scene("thermal_convection")
+    start = field_from_file(args.start_file) if args.start_file else None
+    variants = [v.partition("=") for v in (args.variant or ["default="])]
+    meta = metadata(args.device)
+    meta.update(case="2a", start=Path(args.start_file).name if args.start_file else "published T0",
+                markers_per_cell=args.per_cell ** 2, stokes="direct", dtype="float64",
+                note="means over each log interval; *_min / *_max the extremes over it")
+    runs = []
+    for name, _, text in variants:
+        runs.append(run(scene, args.cells, start, parse_options(text), device=args.device, per_cell=args.per_cell,
+                        steps=args.steps, log_every=args.log_every, max_seconds=args.max_seconds, name=name))
+        stem = Path(args.results) / f"thermal_2a_mic_probe_{device_tag(meta)}_float64_{meta['date'][:10]}{args.tag}"
+        write_json(str(stem) + ".json", {"meta": meta, "runs": runs})
+    return {"meta": meta, "runs": runs}
+
+
+if __name__ == "__main__":
+    main()
