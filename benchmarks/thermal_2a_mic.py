@@ -15,6 +15,10 @@ steps it, logging every ``--log-every`` steps (means of the steps since the last
 ``courant:0.5``, ``transfer:increments``, ``subgrid_diffusion:0.3``, ``viscosity_average:harmonic``, ``per_cell:6``; OPTIONS are
 ``key:value`` pairs joined by ``;``. Results: ``thermal_2a_mic_probe_<device>_<dtype>_<date><tag>.json``.
 
+``--scatter-bias FILE[:cubic]`` (repeatable) runs nothing: it measures how the cycle's marker → node scatter
+alone changes the top and bottom wall Nu of a saved state of its own grid (:func:`scatter_bias`), into
+``thermal_2a_mic_scatter_bias_*.json``.
+
     PYTHONPATH=$PWD python3 benchmarks/thermal_2a_mic.py --cells 32 --steps 300 --log-every 25 \\
         --start-file benchmarks/results/thermal_2a_eulerian_cpu_float64_2026-12-16_s8_order4_64_T.npz \\
         --variant default= --variant increments=transfer:increments
@@ -119,6 +123,45 @@ def run(scene, cells: int, start, options: dict, *, device: str, per_cell: int, 
             "log": log}
 
 
+def scatter_bias(scene, start_file: str, *, device: str, per_cell: int, interpolation: str = "linear") -> dict:
+    """How much the cycle's first stage, marker T → nodes (the bilinear, ρc-weighted scatter T⁰), moves the wall
+    heat flux of an accurate nodal state: the markers of the state's own grid take T from the saved nodal T
+    (``interpolation`` "linear": multilinear, as ``--start-file`` runs start; "cubic": the smooth profile, so only the
+    scatter's own averaging is left), T⁰ is scattered back, the wall values imposed as the cycle does, and Nu of
+    T⁰ (two-point and fourth-order, top and bottom) is compared with Nu of the saved T. A bias that differs between
+    the walls is a heat imbalance, −(Nu_top − Nu_bottom) in d⟨T⟩/dt, that the MIC run relaxes by changing ⟨T⟩."""
+    from scipy.interpolate import RegularGridInterpolator
+
+    import warpmic as wm
+    from thermal import fourth_order_nusselt
+
+    data = np.load(start_file)
+    f = RegularGridInterpolator((data["x"], data["y"]), data["T"], method=interpolation)
+    cells = data["T"].shape[1] - 1
+    model = scene.build("2a", cells, device=device, per_cell=per_cell, stokes={"method": "direct"},
+                        initial=lambda *p: f(np.stack([np.clip(c, a[0], a[-1]) for c, a in zip(p, (data["x"], data["y"]))], axis=-1)))
+    t0 = wm.GridField(model.grid, "nodes")
+    model.thermal._to_nodes(t0)
+    T0 = t0.numpy()
+    T0[:, 0], T0[:, -1] = scene.WALLS["bottom"], scene.WALLS["top"]
+    w = np.ones(cells + 1)
+    w[[0, -1]] = 0.5
+    w /= w.sum()
+    h = model.grid.spacing[-1]
+
+    def walls(T):
+        top4, bottom4 = fourth_order_nusselt(T, w, h)
+        return {"nusselt": float((w * (T[:, -2] - T[:, -1])).sum() / h), "nusselt_bottom": float((w * (T[:, 0] - T[:, 1])).sum() / h),
+                "nusselt_fourth": top4, "nusselt_fourth_bottom": bottom4}
+
+    saved, scattered = walls(data["T"]), walls(T0)
+    return {"cells": cells, "markers_per_cell": per_cell ** 2, "interpolation": interpolation, "start": Path(start_file).name,
+            "saved": saved, "scattered": scattered,
+            "bias_percent": {k: 100.0 * (scattered[k] / saved[k] - 1.0) for k in saved},
+            "row1_bottom_T0_minus_saved": float((w * (T0[:, 1] - data["T"][:, 1])).sum()),
+            "row1_top_T0_minus_saved": float((w * (T0[:, -2] - data["T"][:, -2])).sum())}
+
+
 def main(argv=None) -> dict:
     p = argparse.ArgumentParser(description=__doc__.split("\n\n")[0])
     p.add_argument("--device", default="cpu")
@@ -129,6 +172,8 @@ def main(argv=None) -> dict:
     p.add_argument("--max-seconds", type=float, default=600.0, help="wall-time budget of each variant")
     p.add_argument("--start-file", default=None, help="an Eulerian *_T.npz (default: the published initial T)")
     p.add_argument("--variant", action="append", default=None, help="NAME=key:value;key:value (repeatable)")
+    p.add_argument("--scatter-bias", action="append", default=None, metavar="FILE[:linear|cubic]",
+                   help="instead of runs: the scatter bias of the wall Nu of this saved state (repeatable)")
     p.add_argument("--tag", default="")
     p.add_argument("--results", default=str(Path(__file__).resolve().parent / "results"))
     args = p.parse_args(argv)
@@ -136,6 +181,18 @@ def main(argv=None) -> dict:
     from thermal import field_from_file
 
     scene = load_scene("thermal_convection")
+    if args.scatter_bias:
+        meta = metadata(args.device)
+        meta.update(case="2a", dtype="float64", note="Nu of the bilinear marker → node scatter T⁰ against the saved state's")
+        rows = []
+        for item in args.scatter_bias:
+            path, _, how = item.partition(":")
+            rows.append(scatter_bias(scene, path, device=args.device, per_cell=args.per_cell, interpolation=how or "linear"))
+            print(f"{rows[-1]['cells']}² {rows[-1]['interpolation']}, {rows[-1]['markers_per_cell']} a cell: "
+                  + ", ".join(f"{k} {v:+.2f} %" for k, v in rows[-1]["bias_percent"].items()), flush=True)
+        stem = Path(args.results) / f"thermal_2a_mic_scatter_bias_{device_tag(meta)}_float64_{meta['date'][:10]}{args.tag}"
+        write_json(str(stem) + ".json", {"meta": meta, "rows": rows})
+        return {"meta": meta, "rows": rows}
     start = field_from_file(args.start_file) if args.start_file else None
     variants = [v.partition("=") for v in (args.variant or ["default="])]
     meta = metadata(args.device)

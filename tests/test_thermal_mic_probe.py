@@ -55,3 +55,22 @@ def test_probe_diagnostics_on_a_values_run(probe, tmp_path):
     saved = json.loads(next(tmp_path.glob("thermal_2a_mic_probe_*.json")).read_text())
     assert [r["variant"] for r in saved["runs"]] == ["values", "default"]
     assert np.isclose(saved["runs"][1]["log"][0]["vrms"], default["log"][0]["vrms"])
+
+
+def test_scatter_bias_is_zero_on_a_linear_profile_and_negative_on_a_convex_layer(probe, tmp_path):
+    # T = 1 − y is reproduced by the multilinear marker T and the bilinear scatter up to the jittered markers'
+    # sampling (their weighted first moment about a node is not exactly 0: 0.2-0.3 % at 8², 16 a cell). T = exp(−y/δ)-like hot layer at the bottom, cold linear top:
+    # the scatter averages a convex profile over ±h, so T⁰ beside the bottom wall is too warm and its Nu falls,
+    # while the linear top stays exact. Catches a wrong wall value, the sign or a wall swap.
+    y = np.linspace(0.0, 1.0, 9)
+    x = np.linspace(0.0, 1.0, 9)
+    X, Y = np.meshgrid(x, y, indexing="ij")
+    linear, layer = tmp_path / "linear_T.npz", tmp_path / "layer_T.npz"
+    np.savez(linear, T=1.0 - Y, x=x, y=y)
+    np.savez(layer, T=np.where(Y < 0.5, 0.5 + 0.5 * np.exp(-Y / 0.1) - 0.5 * np.exp(-5.0) * Y / 0.5, 1.0 - Y), x=x, y=y)
+    out = probe.main(["--cells", "8", "--results", str(tmp_path), "--scatter-bias", str(linear), "--scatter-bias", str(layer)])
+    flat, convex = out["rows"]
+    assert all(abs(v) < 1.0 for v in flat["bias_percent"].values()), flat
+    assert convex["bias_percent"]["nusselt_bottom"] < -5.0 and convex["row1_bottom_T0_minus_saved"] > 0.0, convex
+    assert abs(convex["bias_percent"]["nusselt"]) < 1.0, convex
+    assert next(tmp_path.glob("thermal_2a_mic_scatter_bias_*.json")).exists()
