@@ -138,6 +138,12 @@ case "${1:-}" in
     timeout $(( $(left) - 10 )) python benchmarks/free_surface.py --device cuda --part case2 --cells 84 240 --dt-cap 50 --wall-limit $(( $(left) - 30 )) 2>&1 | tee -a "$LOG" | tail -8
     tar -C benchmarks/results -cf "$OUT/results_w8one.tar" $(cd benchmarks/results && ls | grep -E "(thermal|multisinker|free_surface)_.*(NVIDIA|cuda)")
     ;;
+  w8short)  # session 8, a short call when little device time is left: FSSA cost (13), sphere with edge blocks (16), stage cost (11)
+    timeout 150 python benchmarks/free_surface.py --device cuda --part cost --cost-sizes 64 128 256 2>&1 | tee -a "$LOG" | tail -8
+    timeout 70 python benchmarks/multisinker.py --device cuda --sphere-sizes 32,64,96,128 --sphere-means staircase --suffix _sphere_s8 2>&1 | tee -a "$LOG" | tail -8
+    timeout $(( $(left) - 10 )) python benchmarks/thermal.py --device cuda --no-blankenbach --stage-cost 2>&1 | tee -a "$LOG" | tail -6
+    tar -C benchmarks/results -cf "$OUT/results_w8short.tar" $(cd benchmarks/results && ls | grep -E "(thermal|multisinker|free_surface)_.*(NVIDIA|cuda)")
+    ;;
   w7)  # session 7, appended to a call: FSSA cost (issue 13) and the MPI tests on CUDA ranks sharing the one GPU (issues 14/15)
     timeout 90 python benchmarks/free_surface.py --device cuda --part cost 2>&1 | tee -a "$LOG" | tail -8
     if ls .gpu/mpi/*.whl >/dev/null 2>&1; then
@@ -152,7 +158,7 @@ case "${1:-}" in
     timeout "$LIMIT" python -m pytest -q -p no:cacheprovider tests -k "cuda" 2>&1 | tee -a "$LOG" | tail -15
     ;;
   *)
-    echo "usage: $0 a|stages|b|c|all|w4a|w4b|w5a|w5b|w6a|w6b|w7|w7one|w8one|tests [seconds]" >&2; exit 2
+    echo "usage: $0 a|stages|b|c|all|w4a|w4b|w5a|w5b|w6a|w6b|w7|w7one|w8one|w8short|tests [seconds]" >&2; exit 2
     ;;
 esac
 echo "part ${1:-} done in $(( $(date +%s) - start )) s; CUDA modules compiled on this machine so far: $(compiled_here)" | tee -a "$LOG"
