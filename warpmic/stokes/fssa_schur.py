@@ -40,7 +40,6 @@ import math
 import numpy as np
 import warp as wp
 
-from .._kernels import stokes_kernels as K
 from .._kernels.surface_kernels import translation_mode_kernels
 from . import _tape as tape
 
@@ -66,8 +65,6 @@ class TranslationMode:
         self.e_inv = wp.zeros(1, dtype=sc, device=dev)  # 1 / E (0: no correction)
         self.energy = 0.0
         """E = zᵀ S z of the last refresh (host float)."""
-        self.history: list[float] = []
-        """‖b − A u‖ after each CG step of the last refresh (b = −G z)."""
         self._x = system.zeros()
         self._y = system.zeros()
         n = system.velocity_size
@@ -80,7 +77,6 @@ class TranslationMode:
         system, top = pre.system, pre.levels[0]
         grid, dim, sc = system.grid, system.dim, system.grid.scalar
         dev = grid.device
-        self.history.clear()
         enabled = [d for d in range(dim) if system.fssa[d].enabled]
         d = max(enabled, key=lambda k: abs(float(system.fssa[k].gravity)))
         kernels = translation_mode_kernels(dim, sc)
@@ -90,7 +86,7 @@ class TranslationMode:
         zero = pre._zero_velocity()
         # b = −G z: the momentum rows of F_0 at zero velocity and pressure z
         system._launch(zero, 0.0, 1.0, zero, 0.0, self._b, velocity_only=True, pressure=self.z)
-        self._velocity(pre, top, nv, sc, dev)
+        self._velocity(pre, top)
         wp.copy(self._x[:nv], self._u)
         wp.copy(self._x[nv:], z)
         system.apply(self._x, self._y, self._y, 1.0, 0.0)  # y = K (u, z): (≈ 0, S z)
@@ -98,34 +94,11 @@ class TranslationMode:
         self.energy = energy
         self.e_inv.fill_(1.0 / energy if math.isfinite(energy) and energy != 0.0 else 0.0)
 
-    def _velocity(self, pre, top, nv: int, sc, dev) -> None:
-        """u ≈ A⁻¹ b by ``steps`` conjugate-gradient steps preconditioned by the velocity solve (V-cycle)."""
-        u, b = self._u, self._b
-        if not hasattr(self, "_r"):
-            self._r, self._p, self._q = (wp.zeros(nv, dtype=sc, device=dev) for _ in range(3))
-        r, p, q = self._r, self._p, self._q
-        axpby = K.vector_kernels(sc).axpby
-        dot = lambda a, c: float(wp.utils.array_inner(a, c))  # noqa: E731  (setup only: host reads are fine)
-        u.zero_()
-        wp.copy(r, b)
-        rho = 0.0
-        for k in range(self.steps):
-            wp.copy(top.b, r)
-            pre._velocity_solve()  # top.x = V r
-            rho_new = dot(r, top.x)
-            if k == 0:
-                wp.copy(p, top.x)
-            else:
-                wp.launch(axpby, dim=nv, inputs=[sc(1.0), top.x, sc(rho_new / rho), p, p], device=dev)
-            rho = rho_new
-            top.apply_A(p, q)
-            pq = dot(p, q)
-            if not (pq != 0.0 and math.isfinite(pq)):
-                break
-            alpha = rho / pq
-            wp.launch(axpby, dim=nv, inputs=[sc(alpha), p, sc(1.0), u, u], device=dev)
-            wp.launch(axpby, dim=nv, inputs=[sc(-alpha), q, sc(1.0), r, r], device=dev)
-            self.history.append(math.sqrt(dot(r, r)))
+    def _velocity(self, pre, top) -> None:
+        """u ≈ A⁻¹ b by ``steps`` conjugate-gradient steps preconditioned by the velocity solve (the
+        preconditioner's own inner CG, :meth:`~.multigrid.MultigridPreconditioner._inner_cg`)."""
+        wp.copy(top.b, self._b)
+        pre._inner_cg(self._u, steps=self.steps)
 
     def measure(self, p_in: wp.array) -> None:
         """c = zᵀ p_in (p_in: the pressure block of the preconditioner's input, flat)."""

@@ -458,6 +458,8 @@ class MultigridPreconditioner:
     _fssa_mode = None
     edge_blocks = False  # (the distributed preconditioner keeps the plain velocity solve)
     _edge = None
+    _edge_eta = None  # the viscosities of the last stiff-edge set-up (``reuse``)
+    edge_setups = 0  # stiff-edge set-ups that found blocks (graphs holding none survive a refresh)
 
     def __init__(self, system: StokesSystem, *, smoothing_steps: int = 4, coarsest_size: int = 1500,
                  max_levels: int = 20, eigen_iterations: int = 20, viscosity_mean: str = "arithmetic",
@@ -623,8 +625,7 @@ class MultigridPreconditioner:
         coarsest = self.levels[-1]
         if self._cycle32 is None and coarsest.system.velocity_size <= 4 * self.coarsest_size:
             eta = {at: v.copy() for at, v in coarsest.system.eta_np.items()}  # a few thousand values
-            if (not reuse or coarsest.dense is None or coarsest.system.fssa_enabled
-                    or _log_change(self._inverted_eta, eta) > math.log1p(self.reuse_tolerance)):
+            if coarsest.dense is None or coarsest.system.fssa_enabled or self._stale(self._inverted_eta, eta, reuse):
                 A_inv = dense_inverse(velocity_block(coarsest.system).toarray()).astype(grid.dtype)
                 if coarsest.dense is None:
                     coarsest.dense = wp.array(A_inv, dtype=grid.scalar, device=grid.device)
@@ -641,7 +642,7 @@ class MultigridPreconditioner:
         self._schur_scaling()
         if self.deflate:
             eta = system.eta_np  # rigid_body_basis reads it on the host anyway
-            if not reuse or self._deflated_eta is None or _log_change(self._deflated_eta, eta) > math.log1p(self.reuse_tolerance):
+            if self._stale(self._deflated_eta, eta, reuse):
                 self._deflation = None
                 basis = rigid_body_basis(system, interior_only=self.deflate == "auto")
                 if basis is not None:
@@ -652,15 +653,14 @@ class MultigridPreconditioner:
             self._deflation = None
         if self.edge_blocks:  # kept under ``reuse`` as the deflation is (a fixed map either way)
             eta = system.eta_np
-            edge_eta = getattr(self, "_edge_eta", None)
-            if not reuse or edge_eta is None or _log_change(edge_eta, eta) > math.log1p(self.reuse_tolerance):
+            if self._stale(self._edge_eta, eta, reuse):
                 self._setup_edge_blocks()
                 self._edge_eta = {at: v.copy() for at, v in eta.items()}
         self._fssa_mode = fssa_schur.refresh_mode(self)  # None without FSSA (issue 13); after the edge blocks: its
         # V-cycle PCG for u = −A⁻¹Gz uses them
         self._tape = None  # the recorded launches carry this refresh's Chebyshev coefficients
         baked = (self.deflation_setups, self._deflation is None, self._fssa_mode is None,
-                 getattr(self, "edge_setups", 0), self._edge is None)
+                 self.edge_setups, self._edge is None)
         if not self._device_coefficients or baked != self._baked:  # graphs holding these launches: captured again
             self._graph = None
             self.generation = getattr(self, "generation", 0) + 1
@@ -799,6 +799,11 @@ class MultigridPreconditioner:
         df["bodies"] = m // k
         self._deflation = df
 
+    def _stale(self, saved: dict | None, eta: dict, reuse: bool) -> bool:
+        """Whether a set-up computed from the viscosities ``saved`` must be redone for ``eta``: always
+        without ``reuse``, else when some viscosity changed by more than ``reuse_tolerance`` (relative)."""
+        return not reuse or _log_change(saved, eta) > math.log1p(self.reuse_tolerance)
+
     def _setup_edge_blocks(self) -> None:
         """The stiff-edge sets (:func:`stiff_edge_sets`) and the inverses of their blocks of A, read
         off the matrix-free operator by probing: the sets of one colour class (their nodes at least 2
@@ -809,7 +814,7 @@ class MultigridPreconditioner:
         if sets is None:
             return
         # counted only where there are blocks: captured graphs that hold none survive the refresh
-        self.edge_setups = getattr(self, "edge_setups", 0) + 1
+        self.edge_setups += 1
         system, grid = self.system, self.system.grid
         sc, dev = grid.scalar, grid.device
         top = self.levels[0]
@@ -890,42 +895,34 @@ class MultigridPreconditioner:
         corrections with ``edge_blocks`` (x₁ = B b, x₂ = x₁ + M(b − A x₁), x = x₂ + B(b − A x₂))."""
         if self._edge is None:
             self._deflated_solve()
-            return
-        top, eb = self.levels[0], self._edge
-        sc = self.system.grid.scalar
-        tape.run(lambda: wp.copy(eb["b"], top.b))
-        tape.run(eb["x"].zero_)
-        self._edge_solve(eb["b"], eb["x"])
-        top.apply_A(eb["x"], top.b, alpha=-1.0, y=eb["b"], beta=1.0)
-        self._deflated_solve()
-        tape.launch(K.vector_kernels(sc).axpby, dim=top.x.shape[0], inputs=[sc(1.0), top.x, sc(1.0), eb["x"], eb["x"]],
-                    device=top.x.device)
-        top.apply_A(eb["x"], top.r, alpha=-1.0, y=eb["b"], beta=1.0)
-        self._edge_solve(top.r, eb["x"])
-        tape.run(lambda: wp.copy(top.x, eb["x"]))
-        tape.run(lambda: wp.copy(top.b, eb["b"]))
+        else:
+            self._corrected(self._edge, self._edge_solve, self._deflated_solve)
 
     def _deflated_solve(self) -> None:
         """levels[0].x ≈ A⁻¹ levels[0].b: one V-cycle, between two deflation corrections when the
         problem has stiff bodies (x₁ = Q b, x₂ = x₁ + V(b − A x₁), x = x₂ + Q (b − A x₂), Q = Z E⁻¹ Zᵀ)."""
-        top = self.levels[0]
         if self._deflation is None:
             self._cycle()
-            return
-        df = self._deflation
-        tape.run(lambda: wp.copy(df["b"], top.b))
-        tape.run(df["x"].zero_)
-        self._deflate(df["b"], df["x"])
-        top.apply_A(df["x"], top.b, alpha=-1.0, y=df["b"], beta=1.0)
-        self._cycle()
-        axpby = K.vector_kernels(self.system.grid.scalar).axpby
+        else:
+            self._corrected(self._deflation, self._deflate, self._cycle)
+
+    def _corrected(self, work: dict, correction, inner) -> None:
+        """levels[0].x ≈ A⁻¹ levels[0].b by ``inner`` (a solve of levels[0]) between two applications of
+        ``correction`` (r, x: x += Q r): x₁ = Q b, x₂ = x₁ + inner(b − A x₁), x = x₂ + Q (b − A x₂); ``work``'s
+        "b" and "x" hold b and the sum, levels[0].b is b again on return (device only: capturable)."""
+        top = self.levels[0]
         sc = self.system.grid.scalar
-        n = top.x.shape[0]
-        tape.launch(axpby, dim=n, inputs=[sc(1.0), top.x, sc(1.0), df["x"], df["x"]], device=top.x.device)
-        top.apply_A(df["x"], top.r, alpha=-1.0, y=df["b"], beta=1.0)
-        self._deflate(top.r, df["x"])
-        tape.run(lambda: wp.copy(top.x, df["x"]))
-        tape.run(lambda: wp.copy(top.b, df["b"]))
+        b, x = work["b"], work["x"]
+        tape.run(lambda: wp.copy(b, top.b))
+        tape.run(x.zero_)
+        correction(b, x)
+        top.apply_A(x, top.b, alpha=-1.0, y=b, beta=1.0)
+        inner()
+        tape.launch(K.vector_kernels(sc).axpby, dim=top.x.shape[0], inputs=[sc(1.0), top.x, sc(1.0), x, x], device=top.x.device)
+        top.apply_A(x, top.r, alpha=-1.0, y=b, beta=1.0)
+        correction(top.r, x)
+        tape.run(lambda: wp.copy(top.x, x))
+        tape.run(lambda: wp.copy(top.b, b))
 
     # ------------------------------------------------------------------ cycle
     def _smooth(self, level: _Level, steps: int, zero_start: bool) -> None:
@@ -1028,8 +1025,8 @@ class MultigridPreconditioner:
         if self._fssa_mode is not None:  # FSSA's translation mode: p̂ += z c / E, v += u c / E (.fssa_schur)
             self._fssa_mode.add(p_out, self.output[:nv])
 
-    def _inner_cg(self, x: wp.array) -> None:
-        """``inner_iterations`` steps of conjugate gradients on A x = b (b = levels[0].b), V-cycle
+    def _inner_cg(self, x: wp.array, steps: int | None = None) -> None:
+        """``steps`` (default ``inner_iterations``) steps of conjugate gradients on A x = b (b = levels[0].b), V-cycle
         preconditioned. Robust where single V-cycles are not (stiff inclusions, 3D jumps: the few
         slow modes of the cycle are what CG removes first); it is not a fixed linear map, which the
         flexible outer GMRES allows. The coefficients stay on the device
@@ -1051,11 +1048,12 @@ class MultigridPreconditioner:
         self._velocity_solve()
         tape.run(lambda: wp.copy(p, top.x))
         inner(r, p, rho)
-        for k in range(self.inner_iterations):
+        steps = self.inner_iterations if steps is None else steps
+        for k in range(steps):
             top.apply_A(p, q)
             inner(p, q, pq)
             tape.launch(step, dim=n, inputs=[rho, pq, p, q, x, r], device=dev)
-            if k == self.inner_iterations - 1:
+            if k == steps - 1:
                 break
             tape.run(lambda: wp.copy(top.b, r))
             self._velocity_solve()
