@@ -47,14 +47,12 @@ from __future__ import annotations
 
 import argparse
 import datetime
-import math
 import sys
 import time
 import warnings
 from pathlib import Path
 
 import numpy as np
-import scipy.sparse as sp
 import scipy.sparse.linalg as spla
 import warp as wp
 
@@ -64,6 +62,7 @@ sys.path.insert(0, str(ROOT / "benchmarks"))
 
 import warpmic as wm  # noqa: E402
 from warpmic.stokes.assembly import assemble  # noqa: E402
+from warpmic.stokes.krylov import givens  # noqa: E402
 from warpmic.stokes.multigrid import MultigridPreconditioner  # noqa: E402
 from warpmic.stokes.system import StokesSystem  # noqa: E402
 from _common import metadata, write_json, write_table  # noqa: E402
@@ -95,15 +94,8 @@ def fgmres(matvec, precondition, b: np.ndarray, *, rtol: float, max_iterations: 
             H[: k + 1, k] += h
         H[k + 1, k] = np.linalg.norm(w)
         V[k + 1] = w / H[k + 1, k] if H[k + 1, k] > 0 else 0.0
-        for i in range(k):
-            t = cs[i] * H[i, k] + sn[i] * H[i + 1, k]
-            H[i + 1, k] = -sn[i] * H[i, k] + cs[i] * H[i + 1, k]
-            H[i, k] = t
-        r = math.hypot(H[k, k], H[k + 1, k])
-        cs[k], sn[k] = H[k, k] / r, H[k + 1, k] / r
-        H[k, k], H[k + 1, k] = r, 0.0
-        g[k + 1] = -sn[k] * g[k]
-        g[k] = cs[k] * g[k]
+        givens(H, cs, sn, g, k)  # the library's least-squares update (warpmic.stokes.krylov)
+        H[k + 1, k] = 0.0
         history.append(abs(g[k + 1]) / beta)
         if history[-1] <= rtol:
             break
@@ -275,11 +267,9 @@ def spectrum(problem: Problem, *, k: int, dense_max: int) -> tuple[dict, np.ndar
             M[:, j] = symmetric(e)
         M = 0.5 * (M + M.T)
         values, vectors = np.linalg.eigh(M)
-        null = int(np.argmin(np.abs(vectors.T @ u)[:, None].ravel() * -1.0 + 1.0))  # the null vector's index
         keep = np.ones(n_p, bool)
         keep[np.argmax(np.abs(vectors.T @ u))] = False
         values, vectors = values[keep], vectors[:, keep]
-        del null
         low_vals, low_vecs = values[:k], vectors[:, :k]
         high_vals, high_vecs = values[-k:], vectors[:, -k:]
         bulk = values

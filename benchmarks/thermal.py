@@ -626,16 +626,9 @@ class EulerianConvection:
         return [x[int(system.offsets[a]):int(system.offsets[a + 1])].reshape(system.shapes[a]) for a in range(self.dim)]
 
     def _nodal(self, v: np.ndarray, axis: int) -> np.ndarray:
-        """A face component averaged to the basic nodes along the axes where it sits at centres."""
-        if self.order == 4:
-            return faces_to_nodes(v, axis, self.rigid, order=4)
-        for a in range(self.dim):
-            if a == axis:
-                continue
-            sign = -1.0 if self.rigid[a] else 1.0  # ghost: negated on a rigid wall, mirrored on free slip
-            v = np.concatenate([sign * np.take(v, [0], a), v, sign * np.take(v, [-1], a)], axis=a)
-            v = 0.5 * (np.take(v, range(v.shape[a] - 1), a) + np.take(v, range(1, v.shape[a]), a))
-        return v
+        """A face component to the basic nodes along the axes where it sits at centres (:func:`faces_to_nodes`
+        of the scheme's order: the mean of the two nearest for order 2, the cubic through four for 4)."""
+        return faces_to_nodes(v, axis, self.rigid, order=self.order)
 
     def _second_order_operator(self, u, index, inner, rows, cols, vals):
         """The order-2 matrix of a step (``advection``: v·∇T with nodal v, or ∇·(vT)), added to the entries
