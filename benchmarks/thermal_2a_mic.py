@@ -51,23 +51,38 @@ def parse_options(text: str) -> dict:
 
 
 def build(scene, cells: int, start, options: dict, *, device: str, per_cell: int):
-    thermal = {k: options[k] for k in ("transfer", "subgrid_diffusion") if k in options} or None
+    thermal = {k: options[k] for k in ("transfer", "subgrid_diffusion", "scatter") if k in options} or None
     return scene.build("2a", cells, device=device, per_cell=options.get("per_cell", per_cell), courant=options.get("courant", scene.COURANT),
                        stokes={"method": "direct"}, thermal=thermal, initial=start,
                        viscosity_average=options.get("viscosity_average"))
 
 
-def sample(scene, model, before: np.ndarray) -> dict:
-    """The per-step diagnostics of the module doc (host reads of the nodal T and the markers). ``before``: the
-    marker positions at the start of the step, where the temperature stage saw them (advection comes after it);
-    the marker − nodal T rms is nan where the step reordered or added markers."""
-    import warpmic as wm
+def wall_nusselt(T: np.ndarray, h: float) -> dict:
+    """Two-point and fourth-order wall Nu, top and bottom, of a nodal T (ΔT = H = 1)."""
     from thermal import fourth_order_nusselt
 
-    T = model.temperature.numpy()
     w = np.ones(T.shape[0])
     w[[0, -1]] = 0.5
-    top4, bottom4 = fourth_order_nusselt(T, w / w.sum(), model.grid.spacing[-1])
+    w /= w.sum()
+    top4, bottom4 = fourth_order_nusselt(T, w, h)
+    return {"nusselt": float((w * (T[:, -2] - T[:, -1])).sum() / h), "nusselt_bottom": float((w * (T[:, 0] - T[:, 1])).sum() / h),
+            "nusselt_fourth": top4, "nusselt_fourth_bottom": bottom4}
+
+
+def sample(scene, model, before: np.ndarray, previous: np.ndarray) -> dict:
+    """The per-step diagnostics of the module doc (host reads of the nodal T and the markers). ``before``: the
+    marker positions at the start of the step, where the temperature stage saw them (advection comes after it);
+    the marker − nodal T rms is nan where the step reordered or added markers. ``previous``: the nodal T¹ of the
+    step before; ``read_<wall Nu>_percent`` is how far the wall Nu of this step's T⁰ (the markers' scatter the
+    grid solve starts from) is off that of ``previous``: the scatter's under-read of the wall flux, per step."""
+    import warpmic as wm
+
+    T = model.temperature.numpy()
+    h = model.grid.spacing[-1]
+    walls = wall_nusselt(T, h)
+    top4, bottom4 = walls["nusselt_fourth"], walls["nusselt_fourth_bottom"]
+    start, last = wall_nusselt(model.thermal.start_temperature.numpy(), h), wall_nusselt(previous, h)
+    read = {f"read_{k}_percent": 100.0 * (start[k] / last[k] - 1.0) for k in start}
     markers = model.markers
     tm = markers["T"].numpy()
     at = markers.positions.numpy()
@@ -90,7 +105,9 @@ def sample(scene, model, before: np.ndarray) -> dict:
             "mean_temperature": float(T.mean()), "marker_T_min": float(tm.min()), "marker_T_max": float(tm.max()),
             "marker_minus_nodal_rms": float(np.sqrt(np.mean((tm - tn) ** 2))) if same else math.nan,
             "cell_markers_min": int(counts.min()), "cell_markers_max": int(counts.max()),
-            "dt": float(model.dt.numpy()[0])}
+            "dt": float(model.dt.numpy()[0]), **read,
+            "scatter_correction_max": float(model.counters["scatter_correction"].numpy()[0])
+            if "scatter_correction" in model.counters else 0.0}
 
 
 def run(scene, cells: int, start, options: dict, *, device: str, per_cell: int, steps: int, log_every: int,
@@ -100,8 +117,9 @@ def run(scene, cells: int, start, options: dict, *, device: str, per_cell: int, 
     log, acc, wall = [], [], time.perf_counter()
     for step in range(1, steps + 1):
         before = model.markers.positions.numpy().copy()
+        previous = model.temperature.numpy().copy()
         model.step()
-        acc.append(sample(scene, model, before))
+        acc.append(sample(scene, model, before, previous))
         if step % log_every == 0 or step == steps or time.perf_counter() - wall > max_seconds:
             row = {"step": step, "t": model.time, "seconds": time.perf_counter() - wall}
             for key in acc[0]:
@@ -116,7 +134,9 @@ def run(scene, cells: int, start, options: dict, *, device: str, per_cell: int, 
                   f"(4th {row['nusselt_fourth_error_percent']:+.2f} %, vol {row['nusselt_volume_error_percent']:+.2f} %), "
                   f"v_rms {row['vrms_error_percent']:+.2f} %, <T> {row['mean_temperature']:.4f}, "
                   f"T_m [{row['marker_T_min']:.3f}, {row['marker_T_max']:.3f}], sub {row['marker_minus_nodal_rms']:.4f}, "
-                  f"cell markers [{row['cell_markers_min']}, {row['cell_markers_max']}], {row['seconds']:.0f} s", flush=True)
+                  f"cell markers [{row['cell_markers_min']}, {row['cell_markers_max']}], "
+                  f"read bottom {row['read_nusselt_fourth_bottom_percent']:+.2f} % top {row['read_nusselt_fourth_percent']:+.2f} %, "
+                  f"max|e| {row['scatter_correction_max']:.2e}, {row['seconds']:.0f} s", flush=True)
             if time.perf_counter() - wall > max_seconds:
                 break
     return {"variant": name, "cells": cells, "options": options, "seconds_per_step": log[-1]["seconds"] / log[-1]["step"],
@@ -133,7 +153,6 @@ def scatter_bias(scene, start_file: str, *, device: str, per_cell: int, interpol
     from scipy.interpolate import RegularGridInterpolator
 
     import warpmic as wm
-    from thermal import fourth_order_nusselt
 
     data = np.load(start_file)
     f = RegularGridInterpolator((data["x"], data["y"]), data["T"], method=interpolation)
@@ -148,13 +167,7 @@ def scatter_bias(scene, start_file: str, *, device: str, per_cell: int, interpol
     w[[0, -1]] = 0.5
     w /= w.sum()
     h = model.grid.spacing[-1]
-
-    def walls(T):
-        top4, bottom4 = fourth_order_nusselt(T, w, h)
-        return {"nusselt": float((w * (T[:, -2] - T[:, -1])).sum() / h), "nusselt_bottom": float((w * (T[:, 0] - T[:, 1])).sum() / h),
-                "nusselt_fourth": top4, "nusselt_fourth_bottom": bottom4}
-
-    saved, scattered = walls(data["T"]), walls(T0)
+    saved, scattered = wall_nusselt(data["T"], h), wall_nusselt(T0, h)
     return {"cells": cells, "markers_per_cell": per_cell ** 2, "interpolation": interpolation, "start": Path(start_file).name,
             "saved": saved, "scattered": scattered,
             "bias_percent": {k: 100.0 * (scattered[k] / saved[k] - 1.0) for k in saved},

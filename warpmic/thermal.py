@@ -30,6 +30,19 @@ The MIC cycle (:class:`TemperatureCycle`, run by :class:`~warpmic.Model` when th
    ``subgrid_diffusion`` coefficient (default 1, Gerya's d ≈ 1), T_m += δT_m; scatter δT_m (ρc-weighted)
    to δT_n and add the remaining increment T_m += (T¹ − T⁰ − δT_n)(x_m) (Gerya eqs. 10.16-10.20).
 
+T⁰ of step 1 by ``scatter``:
+   ``"plain"``    (default) T⁰ = S(T_m), the scatter of step 1 alone;
+   ``"debiased"`` T⁰ = S(T_m) + e, where e = T¹ − S(T_m) (:attr:`TemperatureCycle.scatter_correction`) was
+   taken after the previous step's gather, the markers at the same places as T¹ (e = 0 at fixed-temperature
+   nodes). S is a tent-weighted mean over ±h: S(T) = T + c h² ∂²T + …, so the plain T⁰ reads a convex layer
+   too warm beside its wall (Blankenbach 2a at 64²: the bottom wall flux −4.7 %, every step; the interior cools
+   until the walls balance at a colder state, v_rms −10 %). e holds that bias plus whatever the markers do not
+   represent; with the markers at rest T⁰ = T¹ of the last step (to rounding: the grid solve continues as an
+   Eulerian one), and with motion T⁰ = T¹ + [S(T_m, moved) − S(T_m)]: the last grid field plus the change of
+   the scatter that the markers' motion makes. e is not advected: it lags by one step's displacement,
+   O(|v| Δt |∇e|), with e = O(h² ∂²T). The first step (and a restore without e) uses e = 0; e is a nodal field
+   and outlives marker reordering and population control (a copied marker changes S as a small motion does).
+
 ρc_p is ρ0 c_p (Boussinesq: the density changes only in the buoyancy, :meth:`TemperatureCycle.marker_density`).
 """
 
@@ -51,6 +64,7 @@ __all__ = ["ThermalError", "ThermalSolver", "ThermalSolution", "TemperatureCycle
 
 SCHEMES = {"backward_euler": 1.0, "crank_nicolson": 0.5}
 TRANSFERS = ("values", "increments", "subgrid")
+SCATTERS = ("plain", "debiased")
 
 
 class ThermalError(RuntimeError):
@@ -372,7 +386,9 @@ class TemperatureCycle:
     ``transfer``: ``"subgrid"`` (default), ``"increments"`` or ``"values"``; ``subgrid_diffusion``: d;
     ``scheme``, ``rtol``, ``atol``, ``max_iterations``, ``check_every``: :class:`ThermalSolver`.
     ``counters``: a dict that receives the 1-element float64 device arrays ``nusselt``,
-    ``nusselt_bottom``, ``mean_temperature`` (updated each step, from T¹).
+    ``nusselt_bottom``, ``mean_temperature`` (updated each step, from T¹), and with ``scatter="debiased"``
+    ``scatter_correction``, max|e| [K] over the nodes after the step.
+    ``scatter``: how T⁰ is read from the markers, ``"plain"`` (default) or ``"debiased"`` (module doc).
     ``shear_heating``: add H_s = 2η ε̇'_ij ε̇'_ij to H, ``adiabatic_heating``: add H_a = α ρ0 T⁰ (v·g)
     (T in kelvin; explicit, from T⁰), each from the flow and viscosity :meth:`step` is given
     (:mod:`warpmic.heating`).
@@ -380,11 +396,14 @@ class TemperatureCycle:
 
     def __init__(self, grid: Grid, markers, materials, *, bc: Mapping | None = None, transfer: str = "subgrid",
                  subgrid_diffusion: float = 1.0, field: str = "T", counters: dict | None = None,
-                 shear_heating: bool = False, adiabatic_heating: bool = False, **solver_options) -> None:
+                 shear_heating: bool = False, adiabatic_heating: bool = False, scatter: str = "plain",
+                 **solver_options) -> None:
         from .materials import MaterialError
 
         if transfer not in TRANSFERS:
             raise ValueError(f"unknown temperature transfer {transfer!r}: expected one of {TRANSFERS}")
+        if scatter not in SCATTERS:
+            raise ValueError(f"unknown temperature scatter {scatter!r}: expected one of {SCATTERS}")
         d = float(subgrid_diffusion)
         if not (math.isfinite(d) and d >= 0.0):
             raise ValueError(f"subgrid_diffusion must be a non-negative number, got {subgrid_diffusion!r}")
@@ -422,6 +441,12 @@ class TemperatureCycle:
         fixed = [bcs[s][1] for s in vertical if bcs[s][0] == "temperature"]
         self.temperature_difference = (fixed[0] - fixed[1]) if len(fixed) == 2 and fixed[0] != fixed[1] else 1.0
         self.counters = nusselt(GridField(grid, "nodes"), out=counters if counters is not None else {})
+        self.scatter = scatter
+        self.scatter_correction: GridField | None = None
+        """``scatter="debiased"``: e = T¹ − S(T_m) [K] at the nodes after the last step's gather (0 at the
+        fixed-temperature nodes), added to the next T⁰; None before the first step (state: checkpointed)."""
+        if scatter == "debiased":
+            self.counters.setdefault("scatter_correction", wp.zeros(1, dtype=wp.float64, device=grid.device))
         self._marker: dict[str, wp.array] = {}
         self._nodal: dict[str, GridField] = {}
         self._unknown = wp.zeros(3, dtype=wp.int32, device=grid.device)
@@ -433,6 +458,12 @@ class TemperatureCycle:
         if self.temperature.empty_nodes:
             raise ValueError(f"{self.temperature.empty_nodes} temperature node(s) have no marker near them; "
                              "fill the box with markers (wm.Markers.fill) or use more markers per cell")
+
+    @property
+    def start_temperature(self) -> GridField | None:
+        """T⁰ [K] of the last step at the nodes (step 1 of the cycle, the wall values imposed): what the grid
+        solve started from; None before the first step."""
+        return self._nodal.get("old")
 
     # ------------------------------------------------------------------ marker properties
     @property
@@ -559,6 +590,10 @@ class TemperatureCycle:
         grid, markers = self.grid, self.markers
         old = self._nodal.setdefault("old", GridField(grid, "nodes"))
         self._to_nodes(old)
+        if self.scatter_correction is not None:  # "debiased": T⁰ = S(T_m) + e (module doc)
+            wp.launch(K.field_kernels(grid.scalar).axpy, dim=self.solver.size,
+                      inputs=[old.data.flatten(), self.scatter_correction.data.flatten(), old.data.flatten()],
+                      device=grid.device)
         # T⁰ takes the wall temperatures first (as Gerya's codes do): otherwise a wall node's increment
         # T_wall − (marker mean near the wall) pulls the markers beside it to the wall value each step
         # (a too-thin boundary layer, Nu −18 % at 32² in Blankenbach 1a); the subgrid relaxation then
@@ -576,8 +611,24 @@ class TemperatureCycle:
             gather(self.temperature, markers, self.field, old=old)
         else:
             self._subgrid(old, dt)
+        if self.scatter == "debiased":
+            self._keep_correction()
         nusselt(self.temperature, temperature_difference=self.temperature_difference, out=self.counters)
         return solution
+
+    def _keep_correction(self) -> None:
+        """``scatter="debiased"``: e = T¹ − S(T_m), the markers where the grid solve saw them (after the gather).
+        S goes into the cache of step 1's scatter, so that a node no marker reaches next step reads T¹ back."""
+        grid = self.grid
+        weights = None if self._uniform["rhocp"] else self._properties["rhocp"]
+        scattered = self._nodal_field("T0", self.markers[self.field], weights=weights)
+        if self.scatter_correction is None:
+            self.scatter_correction = GridField(grid, "nodes")
+        largest = self.counters["scatter_correction"]
+        largest.zero_()
+        wp.launch(K.field_kernels(grid.scalar).correction, dim=self.solver.size,
+                  inputs=[self.temperature.data.flatten(), scattered.data.flatten(), self.solver.fixed,
+                          self.scatter_correction.data.flatten(), largest], device=grid.device)
 
     def _subgrid(self, old: GridField, dt) -> None:
         """Gerya's subgrid diffusion, then the remaining increment (module doc, ``"subgrid"``)."""

@@ -269,6 +269,7 @@ class FieldKernels(NamedTuple):
     product: wp.Kernel
     axpy: wp.Kernel
     count_nonfinite: wp.Kernel
+    correction: wp.Kernel
 
 
 @functools.cache
@@ -300,7 +301,19 @@ def field_kernels(scalar: type) -> FieldKernels:
         if not wp.isfinite(values[m]):
             wp.atomic_add(bad, 0, 1)
 
-    return FieldKernels(ratio, product, axpy, count_nonfinite)
+    @wp.kernel(module="unique", enable_backward=False)
+    def correction(grid_t: wp.array(dtype=scalar), scattered: wp.array(dtype=scalar), fixed: wp.array(dtype=wp.int32),
+                   out: wp.array(dtype=scalar), largest: wp.array(dtype=wp.float64)):
+        """The debiased scatter's e = T¹ − S(T_m) at the free nodes, 0 at fixed-temperature ones (their T⁰ is
+        imposed); ``largest[0]`` takes max|e| (an atomic max: zero it first)."""
+        n = wp.tid()
+        e = zero
+        if fixed[n] == 0:
+            e = grid_t[n] - scattered[n]
+        out[n] = e
+        wp.atomic_max(largest, 0, wp.float64(wp.abs(e)))
+
+    return FieldKernels(ratio, product, axpy, count_nonfinite, correction)
 
 
 @functools.cache
