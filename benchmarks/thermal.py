@@ -155,6 +155,16 @@ def case_cells(args, case: str) -> list[int]:
     return args.case_cells.get(case, args.cells)
 
 
+def thermal_options(args) -> dict | None:
+    """The temperature cycle's T⁰ scatter (``--scatter``, ``--debias-weight``), None for the defaults."""
+    options = {}
+    if args.scatter is not None:
+        options["scatter"] = args.scatter
+    if args.debias_weight is not None:
+        options["debias_weight"] = args.debias_weight
+    return options or None
+
+
 def blankenbach(args, meta) -> list[dict]:
     scene = load_scene("thermal_convection")
     stokes = {} if args.stokes is None else {"method": args.stokes}
@@ -175,7 +185,7 @@ def blankenbach(args, meta) -> list[dict]:
             if previous is None and args.start_file:
                 initial = field_from_file(args.start_file)
             model = scene.build(case, n, device=args.device, per_cell=args.per_cell, courant=args.courant, stokes=stokes,
-                                initial=initial, viscosity_average=args.viscosity_average)
+                                initial=initial, viscosity_average=args.viscosity_average, thermal=thermal_options(args))
             s = scene.run(model, steady=args.steady, window=args.window, steps=args.max_steps, case=case,
                           max_seconds=args.max_seconds, span=args.span, log_every=args.log_every)
             total += s["seconds"]
@@ -184,6 +194,7 @@ def blankenbach(args, meta) -> list[dict]:
                                      "nusselt_step_std", "vrms_step_std", "stokes_iterations_mean", "span")}
             row["cells"] = n
             row["viscosity_average"] = model.viscosity_average
+            row["scatter"], row["debias_weight"] = model.thermal.scatter, model.thermal.debias_weight
             row["start"] = ("published T0" if initial is None else f"the {previous.grid.cells[-1]}² run's last T"
                             if previous is not None else Path(args.start_file).name)
             row["seconds_total"] = total  # with the coarser runs this one started from
@@ -810,11 +821,11 @@ def blob(args, meta) -> dict:
     scene = load_scene("hot_blob")
     out = {"meta": meta, "kappa": scene.KAPPA, "sigma0": scene.WIDTH, "turns": 1.0, "runs": []}
     for n in args.blob_cells:
-        for transfer in ("values", "increments", "subgrid"):
-            run = scene.run(scene.build(n, transfer, device=args.device), 1.0)
+        for transfer, scatter in (("values", "plain"), ("increments", "plain"), ("subgrid", "plain"), ("subgrid", "debiased")):
+            run = scene.run(scene.build(n, transfer, device=args.device, scatter=scatter), 1.0)
             out["runs"].append(run)
             print(run, flush=True)
-    path = Path(args.results) / f"thermal_blob_{device_tag(meta)}_{args.dtype}_{meta['date'][:10]}.json"
+    path = Path(args.results) / f"thermal_blob_{device_tag(meta)}_{args.dtype}_{meta['date'][:10]}{args.tag}.json"
     write_json(str(path), out)
     print(f"wrote {path}")
     return out
@@ -934,6 +945,9 @@ def main(argv=None) -> None:
     parser.add_argument("--summary", default="", help="comma-separated result CSVs to gather into one table and plot "
                         "(thermal_blankenbach_summary_*); runs nothing else")
     parser.add_argument("--per-cell", type=int, default=4)
+    parser.add_argument("--scatter", default=None, choices=("plain", "debiased"),
+                        help="the temperature cycle's marker → node T⁰ (default: the library's, plain)")
+    parser.add_argument("--debias-weight", type=float, default=None, help="w of the debiased scatter (default 0.5)")
     parser.add_argument("--courant", type=float, default=None, help="Courant number (default: the scene's)")
     parser.add_argument("--courants", default="", help="comma-separated Courant numbers: the dt study instead of the grids")
     parser.add_argument("--max-seconds", type=float, default=None, help="wall-time budget of each run (stops it unsteady)")

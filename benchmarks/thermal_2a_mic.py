@@ -35,7 +35,7 @@ import numpy as np
 
 from _common import device_tag, load_scene, metadata, write_json
 
-FLOAT_KEYS = ("courant", "subgrid_diffusion")
+FLOAT_KEYS = ("courant", "subgrid_diffusion", "debias_weight")
 INT_KEYS = ("per_cell",)
 
 
@@ -51,7 +51,7 @@ def parse_options(text: str) -> dict:
 
 
 def build(scene, cells: int, start, options: dict, *, device: str, per_cell: int):
-    thermal = {k: options[k] for k in ("transfer", "subgrid_diffusion", "scatter") if k in options} or None
+    thermal = {k: options[k] for k in ("transfer", "subgrid_diffusion", "scatter", "debias_weight") if k in options} or None
     return scene.build("2a", cells, device=device, per_cell=options.get("per_cell", per_cell), courant=options.get("courant", scene.COURANT),
                        stokes={"method": "direct"}, thermal=thermal, initial=start,
                        viscosity_average=options.get("viscosity_average"))
@@ -69,20 +69,16 @@ def wall_nusselt(T: np.ndarray, h: float) -> dict:
             "nusselt_fourth": top4, "nusselt_fourth_bottom": bottom4}
 
 
-def sample(scene, model, before: np.ndarray, previous: np.ndarray) -> dict:
+def sample(scene, model, before: np.ndarray) -> dict:
     """The per-step diagnostics of the module doc (host reads of the nodal T and the markers). ``before``: the
     marker positions at the start of the step, where the temperature stage saw them (advection comes after it);
-    the marker − nodal T rms is nan where the step reordered or added markers. ``previous``: the nodal T¹ of the
-    step before; ``read_<wall Nu>_percent`` is how far the wall Nu of this step's T⁰ (the markers' scatter the
-    grid solve starts from) is off that of ``previous``: the scatter's under-read of the wall flux, per step."""
+    the marker − nodal T rms is nan where the step reordered or added markers. ``scatter_correction_max``: the
+    debiased scatter's largest T⁰ correction (0 for the plain scatter)."""
     import warpmic as wm
 
     T = model.temperature.numpy()
-    h = model.grid.spacing[-1]
-    walls = wall_nusselt(T, h)
+    walls = wall_nusselt(T, model.grid.spacing[-1])
     top4, bottom4 = walls["nusselt_fourth"], walls["nusselt_fourth_bottom"]
-    start, last = wall_nusselt(model.thermal.start_temperature.numpy(), h), wall_nusselt(previous, h)
-    read = {f"read_{k}_percent": 100.0 * (start[k] / last[k] - 1.0) for k in start}
     markers = model.markers
     tm = markers["T"].numpy()
     at = markers.positions.numpy()
@@ -105,7 +101,7 @@ def sample(scene, model, before: np.ndarray, previous: np.ndarray) -> dict:
             "mean_temperature": float(T.mean()), "marker_T_min": float(tm.min()), "marker_T_max": float(tm.max()),
             "marker_minus_nodal_rms": float(np.sqrt(np.mean((tm - tn) ** 2))) if same else math.nan,
             "cell_markers_min": int(counts.min()), "cell_markers_max": int(counts.max()),
-            "dt": float(model.dt.numpy()[0]), **read,
+            "dt": float(model.dt.numpy()[0]),
             "scatter_correction_max": float(model.counters["scatter_correction"].numpy()[0])
             if "scatter_correction" in model.counters else 0.0}
 
@@ -117,9 +113,8 @@ def run(scene, cells: int, start, options: dict, *, device: str, per_cell: int, 
     log, acc, wall = [], [], time.perf_counter()
     for step in range(1, steps + 1):
         before = model.markers.positions.numpy().copy()
-        previous = model.temperature.numpy().copy()
         model.step()
-        acc.append(sample(scene, model, before, previous))
+        acc.append(sample(scene, model, before))
         if step % log_every == 0 or step == steps or time.perf_counter() - wall > max_seconds:
             row = {"step": step, "t": model.time, "seconds": time.perf_counter() - wall}
             for key in acc[0]:
@@ -135,15 +130,15 @@ def run(scene, cells: int, start, options: dict, *, device: str, per_cell: int, 
                   f"v_rms {row['vrms_error_percent']:+.2f} %, <T> {row['mean_temperature']:.4f}, "
                   f"T_m [{row['marker_T_min']:.3f}, {row['marker_T_max']:.3f}], sub {row['marker_minus_nodal_rms']:.4f}, "
                   f"cell markers [{row['cell_markers_min']}, {row['cell_markers_max']}], "
-                  f"read bottom {row['read_nusselt_fourth_bottom_percent']:+.2f} % top {row['read_nusselt_fourth_percent']:+.2f} %, "
-                  f"max|e| {row['scatter_correction_max']:.2e}, {row['seconds']:.0f} s", flush=True)
+                  f"T⁰ correction {row['scatter_correction_max']:.2e}, {row['seconds']:.0f} s", flush=True)
             if time.perf_counter() - wall > max_seconds:
                 break
     return {"variant": name, "cells": cells, "options": options, "seconds_per_step": log[-1]["seconds"] / log[-1]["step"],
             "log": log}
 
 
-def scatter_bias(scene, start_file: str, *, device: str, per_cell: int, interpolation: str = "linear") -> dict:
+def scatter_bias(scene, start_file: str, *, device: str, per_cell: int, interpolation: str = "linear",
+                 scatter: str = "plain") -> dict:
     """How much the cycle's first stage, marker T → nodes (the bilinear, ρc-weighted scatter T⁰), moves the wall
     heat flux of an accurate nodal state: the markers of the state's own grid take T from the saved nodal T
     (``interpolation`` "linear": multilinear, as ``--start-file`` runs start; "cubic": the smooth profile, so only the
@@ -157,18 +152,16 @@ def scatter_bias(scene, start_file: str, *, device: str, per_cell: int, interpol
     data = np.load(start_file)
     f = RegularGridInterpolator((data["x"], data["y"]), data["T"], method=interpolation)
     cells = data["T"].shape[1] - 1
-    model = scene.build("2a", cells, device=device, per_cell=per_cell, stokes={"method": "direct"},
+    model = scene.build("2a", cells, device=device, per_cell=per_cell, stokes={"method": "direct"}, thermal={"scatter": scatter},
                         initial=lambda *p: f(np.stack([np.clip(c, a[0], a[-1]) for c, a in zip(p, (data["x"], data["y"]))], axis=-1)))
-    t0 = wm.GridField(model.grid, "nodes")
-    model.thermal._to_nodes(t0)
-    T0 = t0.numpy()
-    T0[:, 0], T0[:, -1] = scene.WALLS["bottom"], scene.WALLS["top"]
+    T0 = model.thermal.start(wm.GridField(model.grid, "nodes")).numpy()
     w = np.ones(cells + 1)
     w[[0, -1]] = 0.5
     w /= w.sum()
     h = model.grid.spacing[-1]
     saved, scattered = wall_nusselt(data["T"], h), wall_nusselt(T0, h)
-    return {"cells": cells, "markers_per_cell": per_cell ** 2, "interpolation": interpolation, "start": Path(start_file).name,
+    return {"cells": cells, "markers_per_cell": per_cell ** 2, "interpolation": interpolation, "scatter": scatter,
+            "start": Path(start_file).name,
             "saved": saved, "scattered": scattered,
             "bias_percent": {k: 100.0 * (scattered[k] / saved[k] - 1.0) for k in saved},
             "row1_bottom_T0_minus_saved": float((w * (T0[:, 1] - data["T"][:, 1])).sum()),
@@ -185,7 +178,7 @@ def main(argv=None) -> dict:
     p.add_argument("--max-seconds", type=float, default=600.0, help="wall-time budget of each variant")
     p.add_argument("--start-file", default=None, help="an Eulerian *_T.npz (default: the published initial T)")
     p.add_argument("--variant", action="append", default=None, help="NAME=key:value;key:value (repeatable)")
-    p.add_argument("--scatter-bias", action="append", default=None, metavar="FILE[:linear|cubic]",
+    p.add_argument("--scatter-bias", action="append", default=None, metavar="FILE[:linear|cubic[:plain|debiased]]",
                    help="instead of runs: the scatter bias of the wall Nu of this saved state (repeatable)")
     p.add_argument("--tag", default="")
     p.add_argument("--results", default=str(Path(__file__).resolve().parent / "results"))
@@ -200,8 +193,10 @@ def main(argv=None) -> dict:
         rows = []
         for item in args.scatter_bias:
             path, _, how = item.partition(":")
-            rows.append(scatter_bias(scene, path, device=args.device, per_cell=args.per_cell, interpolation=how or "linear"))
-            print(f"{rows[-1]['cells']}² {rows[-1]['interpolation']}, {rows[-1]['markers_per_cell']} a cell: "
+            how, _, scatter = how.partition(":")
+            rows.append(scatter_bias(scene, path, device=args.device, per_cell=args.per_cell, interpolation=how or "linear",
+                                     scatter=scatter or "plain"))
+            print(f"{rows[-1]['cells']}² {rows[-1]['interpolation']} {rows[-1]['scatter']}, {rows[-1]['markers_per_cell']} a cell: "
                   + ", ".join(f"{k} {v:+.2f} %" for k, v in rows[-1]["bias_percent"].items()), flush=True)
         stem = Path(args.results) / f"thermal_2a_mic_scatter_bias_{device_tag(meta)}_float64_{meta['date'][:10]}{args.tag}"
         write_json(str(stem) + ".json", {"meta": meta, "rows": rows})

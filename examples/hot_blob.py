@@ -28,14 +28,14 @@ def exact(x: np.ndarray, y: np.ndarray, t: float) -> np.ndarray:
     return wm.thermal.rotating_gaussian(x, y, t, diffusivity=KAPPA, width=WIDTH, angular_velocity=OMEGA)
 
 
-def build(cells: int = 32, transfer: str = "subgrid", *, device: str | None = None) -> wm.Model:
+def build(cells: int = 32, transfer: str = "subgrid", *, device: str | None = None, scatter: str = "plain") -> wm.Model:
     grid = wm.Grid(cells=(cells, cells), extent=(1.0, 1.0), device=device)
     markers = wm.Markers.fill(grid, per_cell=4, jitter=0.5, seed=0)
     x, y = markers.positions.numpy().T
     markers.add_field("T", exact(x, y, 0.0))
     rock = wm.Material("rock", density=1.0, viscosity=1.0, thermal_conductivity=KAPPA, heat_capacity=1.0)
     return wm.Model(grid, markers, wm.Materials([rock]), velocity=lambda x, y: (-OMEGA * (y - 0.5), OMEGA * (x - 0.5)),
-                    temperature_bc={}, thermal={"transfer": transfer}, max_dt=1e-2)
+                    temperature_bc={}, thermal={"transfer": transfer, "scatter": scatter}, max_dt=1e-2)
 
 
 def run(model: wm.Model, turns: float = 1.0) -> dict:
@@ -45,7 +45,8 @@ def run(model: wm.Model, turns: float = 1.0) -> dict:
     x, y = model.markers.positions.numpy().T
     t = model.markers["T"].numpy()
     e = exact(x, y, model.time)
-    return {"cells": model.grid.cells[0], "transfer": model.thermal.transfer, "steps": model.iteration,
+    return {"cells": model.grid.cells[0], "transfer": model.thermal.transfer, "scatter": model.thermal.scatter,
+            "steps": model.iteration,
             "max_error": float(np.abs(t - e).max()), "peak": float(t.max()),
             "peak_exact": float(WIDTH**2 / (WIDTH**2 + 2 * KAPPA * model.time)),
             "nodal_peak": float(model.temperature.numpy().max())}
@@ -57,8 +58,9 @@ def main(argv: list[str] | None = None) -> dict:
     parser.add_argument("--cells", type=int, default=32)
     parser.add_argument("--transfer", default="subgrid", choices=wm.thermal.TRANSFERS)
     parser.add_argument("--turns", type=float, default=1.0)
+    parser.add_argument("--scatter", default="plain", choices=wm.thermal.SCATTERS, help="the marker → node T⁰")
     args = parser.parse_args(argv)
-    result = run(build(args.cells, args.transfer, device=args.device), args.turns)
+    result = run(build(args.cells, args.transfer, device=args.device, scatter=args.scatter), args.turns)
     print(result)
     return result
 

@@ -13,7 +13,7 @@ THERMAL_SCRIPT = textwrap.dedent(
     wp.config.mode = "debug"
     import warpmic as wm
 
-    # one-node-thick axes, odd counts, markers on the upper walls, all BC kinds, both schemes, 2D and 3D
+    # one-node-thick axes, odd counts, markers on the upper walls, all BC kinds, both schemes, both scatters, 2D and 3D
     for cells, dtype in (((3, 1), np.float64), ((2, 3, 1), np.float32), ((1, 2, 2), np.float64)):
         dim = len(cells)
         grid = wm.Grid(cells=cells, extent=(1.0,) * dim, device="cpu", dtype=dtype)
@@ -27,10 +27,10 @@ THERMAL_SCRIPT = textwrap.dedent(
                         thermal_expansion=1.0, radiogenic_heat=1.0),
             wm.Material("b", 2.0, wm.Arrhenius(1.0, 1.0, temperature_offset=1.0), thermal_conductivity=2.0,
                         heat_capacity=1.0)])
-        for scheme in ("backward_euler", "crank_nicolson"):
+        for scheme, scatter in (("backward_euler", "plain"), ("crank_nicolson", "plain"), ("backward_euler", "debiased")):
             model = wm.Model(grid, markers, mats, velocity=lambda *x: tuple(0 * c for c in x), max_dt=0.1,
                              temperature_bc={"top" if dim == 2 else "front": 0.0, "left": ("flux", 1.0)},
-                             thermal={"scheme": scheme})
+                             thermal={"scheme": scheme, "scatter": scatter})
             model.step()
             model.thermal.marker_density()
             wm.rheology.marker_viscosity(markers, mats, markers["T"], markers["T"], wm.rheology.law_table(mats, grid))

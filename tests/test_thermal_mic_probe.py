@@ -74,3 +74,15 @@ def test_scatter_bias_is_zero_on_a_linear_profile_and_negative_on_a_convex_layer
     assert convex["bias_percent"]["nusselt_bottom"] < -5.0 and convex["row1_bottom_T0_minus_saved"] > 0.0, convex
     assert abs(convex["bias_percent"]["nusselt"]) < 1.0, convex
     assert next(tmp_path.glob("thermal_2a_mic_scatter_bias_*.json")).exists()
+
+
+def test_debiased_scatter_reads_the_2a_bottom_layer(probe, tmp_path):
+    # Blankenbach 2a's fourth-order Eulerian steady state at 64², markers with its cubic T: the plain scatter reads
+    # the hot, thin bottom layer's fourth-order wall Nu 4.7 % low (session 8), the debiased T⁰ = S + ½ (S − R S)
+    # 0.67 % low (measured). Catches a debiased path that does not reach the cycle's T⁰ (the plain value) or that
+    # overcorrects (a positive bias).
+    state = ROOT / "benchmarks" / "results" / "thermal_2a_eulerian_cpu_float64_2026-12-16_s8_order4_64_T.npz"
+    out = probe.main(["--results", str(tmp_path), "--scatter-bias", f"{state}:cubic:plain",
+                      "--scatter-bias", f"{state}:cubic:debiased"])
+    plain, debiased = (row["bias_percent"]["nusselt_fourth_bottom"] for row in out["rows"])
+    assert plain < -4.0 and -1.0 < debiased < 0.0, (plain, debiased)

@@ -45,6 +45,18 @@ def test_hot_blob_increments_and_subgrid_keep_the_peak(device):
     assert errors["subgrid"] < 0.8 * errors["increments"], errors
 
 
+def test_hot_blob_debiased_scatter_keeps_the_nodal_peak(device):
+    # half a turn on 32² with subgrid diffusion. The plain scatter S reads the blob's peak low at the nodes, by
+    # ½ M T'' (M the tent moment, ~h²/6; σ0 = 1.3 h): measured nodal peak 0.0755 below the exact 0.941; the
+    # debiased T⁰ = S + ½ (S − R S) 0.0129 below, and the markers' max error 0.0128 → 0.0112. Catches a
+    # correction of the wrong sign (a lower nodal peak) or one that does not reach the solve (the same peak).
+    scene = load_scene("hot_blob")
+    runs = {s: scene.run(scene.build(32, "subgrid", device=device, scatter=s), 0.5) for s in ("plain", "debiased")}
+    deficit = {s: r["peak_exact"] - r["nodal_peak"] for s, r in runs.items()}
+    assert deficit["plain"] > 0.05 and 0.0 < deficit["debiased"] < 0.3 * deficit["plain"], deficit
+    assert runs["debiased"]["max_error"] < runs["plain"]["max_error"], runs
+
+
 def test_rhocp_weighted_scatter_and_uniform_solve(device):
     # T at the nodes is Σ w ρc T / Σ w ρc (bilinear w computed here in numpy); two materials, ρc 3 and 1
     grid = wm.Grid(cells=(4, 4), extent=(1.0, 1.0), device=device)
@@ -358,11 +370,12 @@ def test_simulation_until_steady_stops_on_the_steady_state(tmp_path):
         wm.Simulation(plain, until_steady=1e-3)
 
 
-def test_thermal_checkpoint_restarts_bit_for_bit(tmp_path):
+@pytest.mark.parametrize("scatter", ["plain", "debiased"])
+def test_thermal_checkpoint_restarts_bit_for_bit(tmp_path, scatter):
     """A thermal model with a viscosity law checkpoints and continues as the uninterrupted run, bit for
     bit on the CPU: the checkpoint carries temperature_bc, the law (by name and parameters) and the nodal T
     (nodes no marker reaches keep the last T). Catches a restart that rebuilds a model without temperature,
-    with another scheme or with a constant viscosity."""
+    with another scheme, with a constant viscosity or (``debiased``) with the plain scatter."""
 
     def build():
         grid = wm.Grid(cells=(8, 8), extent=(1.0, 1.0), device="cpu", dtype=np.float64)
@@ -373,7 +386,7 @@ def test_thermal_checkpoint_restarts_bit_for_bit(tmp_path):
         markers.add_field("T", 1.0 - y + 0.05 * np.cos(np.pi * x) * np.sin(np.pi * y))
         return wm.Model(grid, markers, wm.Materials([fluid]), gravity=(0.0, -1.0e4), bc="free_slip",
                         temperature_bc={"top": 0.0, "bottom": 1.0, "left": "insulating", "right": "insulating"},
-                        thermal={"scheme": "crank_nicolson"}, stokes={"method": "direct"})
+                        thermal={"scheme": "crank_nicolson", "scatter": scatter}, stokes={"method": "direct"})
 
     whole = build()
     wm.Simulation(whole, stop_iteration=5, progress=False).run()
@@ -382,6 +395,7 @@ def test_thermal_checkpoint_restarts_bit_for_bit(tmp_path):
     resumed = wm.Simulation.restart(tmp_path / "run" / "checkpoints", steps=2, progress=False)
     assert resumed.model.temperature_bc == whole.temperature_bc and "temperature" in resumed.model.pipeline
     assert isinstance(resumed.model.materials[0].viscosity, wm.FrankKamenetskii)
+    assert resumed.model.thermal.scatter == scatter
     resumed.run()
     model = resumed.model
     assert model.iteration == 5 and model.time == whole.time

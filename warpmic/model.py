@@ -815,7 +815,7 @@ class Model:
         ``clock/time`` [s] (float64), ``clock/step_start``, ``clock/dt``; ``velocity/<at>`` [m/s],
         ``pressure`` [Pa] (after a solve), ``density/<at>`` and ``viscosity/<at>`` (their nodes that no
         marker reaches keep the previous value, so they are state, not a cache), ``temperature`` (the
-        nodal T of a thermal model, likewise), ``thermal/scatter_correction`` (``scatter="debiased"``: e), ``rheology/strain_rate/<component>`` (the last flow's ε̇',
+        nodal T of a thermal model, likewise), ``rheology/strain_rate/<component>`` (the last flow's ε̇',
         gathered again at the moved markers by the next step; ``rheology_has_flow`` in the meta),
         ``rheology/pressure_old`` (P_old of a compressible model), ``rheology/stress_correction/<component>``
         (``old_stress="grid"``: the grid stress the markers do not carry), ``markers/<name>``, ``population/accumulator`` (the
@@ -849,8 +849,6 @@ class Model:
                     arrays[f"{kind}/{at}"] = field.numpy().copy()
         if self.thermal is not None:  # nodes no marker reaches keep the last T: state, like density
             arrays["temperature"] = self.thermal.temperature.numpy().copy()
-            if self.thermal.scatter_correction is not None:  # scatter="debiased": e = T¹ − S(T_m), next T⁰'s term
-                arrays["thermal/scatter_correction"] = self.thermal.scatter_correction.numpy().copy()
         if self.rheology is not None:  # the last flow's strain rate, gathered again at the moved markers
             meta["rheology_has_flow"] = self.rheology.has_flow
             for c, field in self.rheology.strain_rate.items():
@@ -896,9 +894,6 @@ class Model:
             setattr(self, f"_{kind}_fields", fields)
         if self.thermal is not None and "temperature" in arrays:
             wp.copy(self.thermal.temperature.data, put("temperature", grid.scalar))
-        if self.thermal is not None and self.thermal.scatter == "debiased":  # a state without e: T⁰ plain once
-            key = "thermal/scatter_correction"
-            self.thermal.scatter_correction = GridField(grid, "nodes", put(key, grid.scalar)) if key in arrays else None
         if "population" in meta:  # older states lack it: their inflow restarts with no fractions carried
             self.population.restore({"meta": meta["population"],
                                      "arrays": {k[len("population/"):]: v for k, v in arrays.items()

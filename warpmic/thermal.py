@@ -31,17 +31,21 @@ The MIC cycle (:class:`TemperatureCycle`, run by :class:`~warpmic.Model` when th
    to δT_n and add the remaining increment T_m += (T¹ − T⁰ − δT_n)(x_m) (Gerya eqs. 10.16-10.20).
 
 T⁰ of step 1 by ``scatter``:
-   ``"plain"``    (default) T⁰ = S(T_m), the scatter of step 1 alone;
-   ``"debiased"`` T⁰ = S(T_m) + e, where e = T¹ − S(T_m) (:attr:`TemperatureCycle.scatter_correction`) was
-   taken after the previous step's gather, the markers at the same places as T¹ (e = 0 at fixed-temperature
-   nodes). S is a tent-weighted mean over ±h: S(T) = T + c h² ∂²T + …, so the plain T⁰ reads a convex layer
-   too warm beside its wall (Blankenbach 2a at 64²: the bottom wall flux −4.7 %, every step; the interior cools
-   until the walls balance at a colder state, v_rms −10 %). e holds that bias plus whatever the markers do not
-   represent; with the markers at rest T⁰ = T¹ of the last step (to rounding: the grid solve continues as an
-   Eulerian one), and with motion T⁰ = T¹ + [S(T_m, moved) − S(T_m)]: the last grid field plus the change of
-   the scatter that the markers' motion makes. e is not advected: it lags by one step's displacement,
-   O(|v| Δt |∇e|), with e = O(h² ∂²T). The first step (and a restore without e) uses e = 0; e is a nodal field
-   and outlives marker reordering and population control (a copied marker changes S as a small motion does).
+   ``"plain"``    (default) T⁰ = S(T_m), the marker → node scatter alone;
+   ``"debiased"`` T⁰ = S + ½ (S − R S), S = S(T_m) with the wall temperatures imposed, R = S∘I the round
+   trip nodes → markers → nodes at the markers' places (I the bilinear gather). S is a tent-weighted mean
+   over ±h: S(T) = T + ½ M T'' + O(h⁴) per axis, M = Σw d²/Σw (d the marker–node distance; 0.172 h² on a
+   regular lattice of 4 a cell, h²/6 for uniform markers), and R S = S + M T'' + O(h⁴): the bilinear gather's
+   own h² error, ½ d (h − d) T'', has the same tent moment as d² for uniform markers. So ½ (S − R S) =
+   −½ M T'' cancels S's h² term (exactly for a quadratic on a regular lattice), with the markers' own
+   distribution, also beside the walls (the bottom layer of Blankenbach 2a: plain S under-reads the wall
+   flux by 4.7 % at 64², every step; the interior cools until the walls balance at a colder state, v_rms
+   −10 %). No memory: nothing to checkpoint, nothing to advect. The nodal change ½ (S − R S) is 1 + ½ (1 −
+   R) on S, at most ×1.5 on the shortest waves, and the marker cycle stays a contraction (R's eigenvalues
+   are in [0, 1], so I (1.5 − 0.5 R) S has its eigenvalues in [0, 1]). Cost: one gather and one scatter more
+   per step. Tried first and dropped (benchmarks/results/README.md, session 9): T⁰ = S + e, e = T¹ − S kept
+   from the step before, which keeps the first scatter's bias in the grid and lets e grow at fixed nodes
+   under a steady flow (2a 32²: max|e| 0.3).
 
 ρc_p is ρ0 c_p (Boussinesq: the density changes only in the buoyancy, :meth:`TemperatureCycle.marker_density`).
 """
@@ -387,8 +391,10 @@ class TemperatureCycle:
     ``scheme``, ``rtol``, ``atol``, ``max_iterations``, ``check_every``: :class:`ThermalSolver`.
     ``counters``: a dict that receives the 1-element float64 device arrays ``nusselt``,
     ``nusselt_bottom``, ``mean_temperature`` (updated each step, from T¹), and with ``scatter="debiased"``
-    ``scatter_correction``, max|e| [K] over the nodes after the step.
-    ``scatter``: how T⁰ is read from the markers, ``"plain"`` (default) or ``"debiased"`` (module doc).
+    ``scatter_correction``, max|½ (S − R S)| [K] over the nodes, the step's largest T⁰ correction.
+    ``scatter``: how T⁰ is read from the markers, ``"plain"`` (default) or ``"debiased"`` (module doc), with
+    ``debias_weight`` w in T⁰ = S + w (S − R S): ½ (default) for markers that hold the field itself, 1 for
+    markers that hold its bilinear interpolant (then S = R T); in [0, 1], where the marker cycle is a contraction.
     ``shear_heating``: add H_s = 2η ε̇'_ij ε̇'_ij to H, ``adiabatic_heating``: add H_a = α ρ0 T⁰ (v·g)
     (T in kelvin; explicit, from T⁰), each from the flow and viscosity :meth:`step` is given
     (:mod:`warpmic.heating`).
@@ -397,13 +403,16 @@ class TemperatureCycle:
     def __init__(self, grid: Grid, markers, materials, *, bc: Mapping | None = None, transfer: str = "subgrid",
                  subgrid_diffusion: float = 1.0, field: str = "T", counters: dict | None = None,
                  shear_heating: bool = False, adiabatic_heating: bool = False, scatter: str = "plain",
-                 **solver_options) -> None:
+                 debias_weight: float = 0.5, **solver_options) -> None:
         from .materials import MaterialError
 
         if transfer not in TRANSFERS:
             raise ValueError(f"unknown temperature transfer {transfer!r}: expected one of {TRANSFERS}")
         if scatter not in SCATTERS:
             raise ValueError(f"unknown temperature scatter {scatter!r}: expected one of {SCATTERS}")
+        weight = float(debias_weight)
+        if not 0.0 <= weight <= 1.0:  # above 1 the marker cycle's I (1 + w (1 − R)) S can exceed 1 (module doc)
+            raise ValueError(f"debias_weight must be in [0, 1], got {debias_weight!r}")
         d = float(subgrid_diffusion)
         if not (math.isfinite(d) and d >= 0.0):
             raise ValueError(f"subgrid_diffusion must be a non-negative number, got {subgrid_diffusion!r}")
@@ -441,10 +450,7 @@ class TemperatureCycle:
         fixed = [bcs[s][1] for s in vertical if bcs[s][0] == "temperature"]
         self.temperature_difference = (fixed[0] - fixed[1]) if len(fixed) == 2 and fixed[0] != fixed[1] else 1.0
         self.counters = nusselt(GridField(grid, "nodes"), out=counters if counters is not None else {})
-        self.scatter = scatter
-        self.scatter_correction: GridField | None = None
-        """``scatter="debiased"``: e = T¹ − S(T_m) [K] at the nodes after the last step's gather (0 at the
-        fixed-temperature nodes), added to the next T⁰; None before the first step (state: checkpointed)."""
+        self.scatter, self.debias_weight = scatter, weight
         if scatter == "debiased":
             self.counters.setdefault("scatter_correction", wp.zeros(1, dtype=wp.float64, device=grid.device))
         self._marker: dict[str, wp.array] = {}
@@ -458,12 +464,6 @@ class TemperatureCycle:
         if self.temperature.empty_nodes:
             raise ValueError(f"{self.temperature.empty_nodes} temperature node(s) have no marker near them; "
                              "fill the box with markers (wm.Markers.fill) or use more markers per cell")
-
-    @property
-    def start_temperature(self) -> GridField | None:
-        """T⁰ [K] of the last step at the nodes (step 1 of the cycle, the wall values imposed): what the grid
-        solve started from; None before the first step."""
-        return self._nodal.get("old")
 
     # ------------------------------------------------------------------ marker properties
     @property
@@ -581,25 +581,29 @@ class TemperatureCycle:
                               _cache=self._heating_cache)
         return heat
 
+    def start(self, out: GridField) -> GridField:
+        """Step 1 of the cycle into ``out`` (a field at ``"nodes"``): T⁰ [K] from the markers where they are now,
+        by ``scatter`` (module doc), the wall temperatures imposed; also the nodal ρc, k, H of the step."""
+        grid = self.grid
+        self._to_nodes(out)
+        # T⁰ takes the wall temperatures first (as Gerya's codes do): otherwise a wall node's increment
+        # T_wall − (marker mean near the wall) pulls the markers beside it to the wall value each step
+        # (a too-thin boundary layer, Nu −18 % at 32² in Blankenbach 1a); the subgrid relaxation then
+        # brings them toward the wall temperature at their own diffusion rate instead
+        wp.launch(K.cg_kernels(grid.dim, grid.scalar).impose, dim=self.solver.size,
+                  inputs=[out.data.flatten(), self.solver.fixed, self.solver.fixed_value], device=grid.device)
+        if self.scatter == "debiased":
+            self._debias(out)
+        return out
+
     def step(self, dt: wp.array | float, *, velocity=None, viscosity=None, gravity=None) -> ThermalSolution:
         """One temperature cycle over ``dt`` [s] (module doc): markers → T⁰ → solve → T¹ → markers.
 
         ``velocity`` (a :class:`~warpmic.Velocity`), ``viscosity`` (a number or fields by location, as
         the Stokes solve takes it) and ``gravity``: the flow of the step, read only by shear and
         adiabatic heating."""
-        grid, markers = self.grid, self.markers
-        old = self._nodal.setdefault("old", GridField(grid, "nodes"))
-        self._to_nodes(old)
-        if self.scatter_correction is not None:  # "debiased": T⁰ = S(T_m) + e (module doc)
-            wp.launch(K.field_kernels(grid.scalar).axpy, dim=self.solver.size,
-                      inputs=[old.data.flatten(), self.scatter_correction.data.flatten(), old.data.flatten()],
-                      device=grid.device)
-        # T⁰ takes the wall temperatures first (as Gerya's codes do): otherwise a wall node's increment
-        # T_wall − (marker mean near the wall) pulls the markers beside it to the wall value each step
-        # (a too-thin boundary layer, Nu −18 % at 32² in Blankenbach 1a); the subgrid relaxation then
-        # brings them toward the wall temperature at their own diffusion rate instead
-        wp.launch(K.cg_kernels(grid.dim, grid.scalar).impose, dim=self.solver.size,
-                  inputs=[old.data.flatten(), self.solver.fixed, self.solver.fixed_value], device=grid.device)
+        markers = self.markers
+        old = self.start(self._nodal.setdefault("old", GridField(self.grid, "nodes")))
         p = self._properties
         heat = self._heat(old, velocity, viscosity, gravity)
         solution = self.solver.solve(old, dt, density_heat_capacity=p["rhocp"], conductivity=p["conductivity"],
@@ -611,24 +615,28 @@ class TemperatureCycle:
             gather(self.temperature, markers, self.field, old=old)
         else:
             self._subgrid(old, dt)
-        if self.scatter == "debiased":
-            self._keep_correction()
         nusselt(self.temperature, temperature_difference=self.temperature_difference, out=self.counters)
         return solution
 
-    def _keep_correction(self) -> None:
-        """``scatter="debiased"``: e = T¹ − S(T_m), the markers where the grid solve saw them (after the gather).
-        S goes into the cache of step 1's scatter, so that a node no marker reaches next step reads T¹ back."""
-        grid = self.grid
+    def _debias(self, start: GridField) -> None:
+        """``scatter="debiased"``: T⁰ += ½ (T⁰ − R T⁰) at the free nodes, R T⁰ the ρc-weighted scatter of T⁰
+        gathered to the markers (module doc); ``start`` holds S with the wall values imposed."""
+        from ._kernels.interpolation_kernels import SET, transfer_kernels
+
+        grid, markers = self.grid, self.markers
+        at_markers = self._scratch("round_trip")
+        if markers.count:
+            wp.launch(transfer_kernels(grid.dim, grid.scalar).gather, dim=markers.count, device=grid.device,
+                      inputs=[lattice(grid, "nodes"), markers.positions, start.data, start.data, SET, at_markers])
+        smoothed = self._nodal.setdefault("round_trip", GridField(grid, "nodes"))
+        wp.copy(smoothed.data, start.data)  # a node no marker reaches keeps T⁰: no correction there
         weights = None if self._uniform["rhocp"] else self._properties["rhocp"]
-        scattered = self._nodal_field("T0", self.markers[self.field], weights=weights)
-        if self.scatter_correction is None:
-            self.scatter_correction = GridField(grid, "nodes")
+        smoothed = self._nodal_field("round_trip", at_markers, weights=weights)
         largest = self.counters["scatter_correction"]
         largest.zero_()
-        wp.launch(K.field_kernels(grid.scalar).correction, dim=self.solver.size,
-                  inputs=[self.temperature.data.flatten(), scattered.data.flatten(), self.solver.fixed,
-                          self.scatter_correction.data.flatten(), largest], device=grid.device)
+        wp.launch(K.field_kernels(grid.scalar).sharpen, dim=self.solver.size, device=grid.device,
+                  inputs=[start.data.flatten(), smoothed.data.flatten(), self.solver.fixed, grid.scalar(self.debias_weight),
+                          largest])
 
     def _subgrid(self, old: GridField, dt) -> None:
         """Gerya's subgrid diffusion, then the remaining increment (module doc, ``"subgrid"``)."""

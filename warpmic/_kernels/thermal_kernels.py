@@ -269,7 +269,7 @@ class FieldKernels(NamedTuple):
     product: wp.Kernel
     axpy: wp.Kernel
     count_nonfinite: wp.Kernel
-    correction: wp.Kernel
+    sharpen: wp.Kernel
 
 
 @functools.cache
@@ -302,18 +302,19 @@ def field_kernels(scalar: type) -> FieldKernels:
             wp.atomic_add(bad, 0, 1)
 
     @wp.kernel(module="unique", enable_backward=False)
-    def correction(grid_t: wp.array(dtype=scalar), scattered: wp.array(dtype=scalar), fixed: wp.array(dtype=wp.int32),
-                   out: wp.array(dtype=scalar), largest: wp.array(dtype=wp.float64)):
-        """The debiased scatter's e = T¹ − S(T_m) at the free nodes, 0 at fixed-temperature ones (their T⁰ is
-        imposed); ``largest[0]`` takes max|e| (an atomic max: zero it first)."""
+    def sharpen(t: wp.array(dtype=scalar), smoothed: wp.array(dtype=scalar), fixed: wp.array(dtype=wp.int32),
+                weight: scalar, largest: wp.array(dtype=wp.float64)):
+        """The debiased scatter (warpmic/thermal.py): t += weight (t − R t) at the free nodes, R t = ``smoothed``
+        (fixed-temperature nodes keep their value); ``largest[0]`` takes the largest |change| (an atomic max:
+        zero it first)."""
         n = wp.tid()
-        e = zero
+        c = zero
         if fixed[n] == 0:
-            e = grid_t[n] - scattered[n]
-        out[n] = e
-        wp.atomic_max(largest, 0, wp.float64(wp.abs(e)))
+            c = weight * (t[n] - smoothed[n])
+            t[n] = t[n] + c
+        wp.atomic_max(largest, 0, wp.float64(wp.abs(c)))
 
-    return FieldKernels(ratio, product, axpy, count_nonfinite, correction)
+    return FieldKernels(ratio, product, axpy, count_nonfinite, sharpen)
 
 
 @functools.cache
