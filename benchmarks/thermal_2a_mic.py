@@ -37,21 +37,23 @@ from _common import device_tag, load_scene, metadata, write_json
 
 FLOAT_KEYS = ("courant", "subgrid_diffusion", "debias_weight")
 INT_KEYS = ("per_cell",)
+FLAG_KEYS = ("wall_relaxation",)
 
 
 def parse_options(text: str) -> dict:
-    """``key:value;key:value`` → dict (floats for the numeric keys)."""
+    """``key:value;key:value`` → dict (floats for the numeric keys, True/False for the flags)."""
     out = {}
     for item in filter(None, (s.strip() for s in text.split(";"))):
         key, _, value = item.partition(":")
         if not value:
             raise ValueError(f"variant option {item!r} is not key:value")
-        out[key] = float(value) if key in FLOAT_KEYS else int(value) if key in INT_KEYS else value
+        out[key] = (float(value) if key in FLOAT_KEYS else int(value) if key in INT_KEYS
+                    else value == "true" if key in FLAG_KEYS else value)
     return out
 
 
 def build(scene, cells: int, start, options: dict, *, device: str, per_cell: int):
-    thermal = {k: options[k] for k in ("transfer", "subgrid_diffusion", "scatter", "debias_weight") if k in options} or None
+    thermal = {k: options[k] for k in ("transfer", "subgrid_diffusion", "scatter", "debias_weight", "wall_relaxation") if k in options} or None
     return scene.build("2a", cells, device=device, per_cell=options.get("per_cell", per_cell), courant=options.get("courant", scene.COURANT),
                        stokes={"method": "direct"}, thermal=thermal, initial=start,
                        viscosity_average=options.get("viscosity_average"))

@@ -1,9 +1,10 @@
-"""The debiased marker → node scatter of the temperature cycle (``scatter="debiased"``, warpmic/thermal.py):
+"""The temperature cycle's debiased marker → node scatter (``scatter="debiased"``, warpmic/thermal.py):
 
     T⁰ = S + w (S − R S),   S = S(T_m) with the wall temperatures imposed,  R = S∘I (nodes → markers → nodes)
 
 checked against hand values on a regular marker lattice and against a numpy implementation of S and I on
-jittered markers, and through wm.Model (the option, its counter, bad values)."""
+jittered markers, and through wm.Model (the option, its counter, bad values); and the subgrid step with and
+without ``wall_relaxation`` against numpy."""
 
 import numpy as np
 import pytest
@@ -24,7 +25,8 @@ def quadratic(y, curvature):
     return 1.0 - y + 0.5 * curvature * y * (1.0 - y)
 
 
-def cycle(device, positions_jitter, *, scatter="debiased", weight=0.5, curvature=8.0, two_materials=False, seed=0):
+def cycle(device, positions_jitter, *, scatter="debiased", weight=0.5, curvature=8.0, two_materials=False, seed=0,
+          **options):
     grid = wm.Grid(cells=(CELLS, CELLS), extent=(1.0, 1.0), device=device, dtype=np.float64)
     markers = wm.Markers.fill(grid, per_cell=4, jitter=positions_jitter, seed=seed)
     x, y = markers.positions.numpy().T
@@ -34,7 +36,7 @@ def cycle(device, positions_jitter, *, scatter="debiased", weight=0.5, curvature
         fluids.append(wm.Material("b", density=3.0, viscosity=1.0, thermal_conductivity=1.0, heat_capacity=1.0))
         markers.set_material(np.random.default_rng(seed).integers(0, 2, markers.count))
     return TemperatureCycle(grid, markers, wm.Materials(fluids), bc={"top": 0.0, "bottom": 1.0}, scatter=scatter,
-                            debias_weight=weight)
+                            debias_weight=weight, **options)
 
 
 def start(c):
@@ -115,3 +117,32 @@ def test_model_option_counter_and_bad_values(device):
         model(scatter="sharp")
     with pytest.raises(ValueError, match="debias_weight must be in"):
         model(scatter="debiased", debias_weight=1.5)
+    with pytest.raises(ValueError, match="wall_relaxation must be True or False"):
+        model(wall_relaxation="yes")
+
+
+@pytest.mark.parametrize("wall_relaxation", [False, True])
+def test_subgrid_step_and_the_wall_relaxation_against_numpy(device, wall_relaxation):
+    # one cycle on jittered markers at rest, against numpy (Gerya eqs. 10.16-10.20): T⁰ = S(T_m) with the walls
+    # imposed, δ_m = (I(T⁰) − T_m)(1 − exp(−d Δt k Σ 2/h² / ρc)), δ_n = S(δ_m), T_m += δ_m + I(T¹ − T⁰ − δ_n).
+    # wall_relaxation=True takes δ_n = 0 at the fixed-temperature nodes: the markers beside a wall keep their
+    # relaxation toward its temperature (without it the wall node's −δ_n gives most of it back). Catches the
+    # option changing the default path, or acting at other nodes than the fixed ones.
+    c = cycle(device, 0.5, scatter="plain", seed=2, wall_relaxation=wall_relaxation)
+    markers = c.markers
+    t_m = markers["T"].numpy().copy()
+    W = tent_weights(markers.positions.numpy(), c.grid)
+    scatter = lambda v: (W.T @ v) / W.sum(axis=0)  # noqa: E731
+    fixed = np.zeros((CELLS + 1, CELLS + 1), dtype=bool)
+    fixed[:, [0, -1]] = True
+    t0 = scatter(t_m).reshape(fixed.shape)
+    t0[:, 0], t0[:, -1] = 1.0, 0.0
+    dt = 2e-3
+    c.step(dt)
+    t1 = c.temperature.numpy()
+    delta = (W @ t0.ravel() - t_m) * (1.0 - np.exp(-dt * 2.0 * 2.0 * CELLS**2))
+    delta_n = scatter(delta).reshape(fixed.shape)
+    kept = np.where(fixed, 0.0, delta_n)
+    expected = {False: t_m + delta + W @ (t1 - t0 - delta_n).ravel(), True: t_m + delta + W @ (t1 - t0 - kept).ravel()}
+    np.testing.assert_allclose(markers["T"].numpy(), expected[wall_relaxation], rtol=0, atol=1e-13)
+    assert np.abs(expected[True] - expected[False]).max() > 1e-3  # the two paths differ beside the walls

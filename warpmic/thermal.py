@@ -29,6 +29,10 @@ The MIC cycle (:class:`TemperatureCycle`, run by :class:`~warpmic.Model` when th
    time, δT_m = (T⁰(x_m) − T_m)(1 − exp(−d Δt/Δt_diff)), Δt_diff = ρc_m / (k_m Σ_d 2/h_d²), d the
    ``subgrid_diffusion`` coefficient (default 1, Gerya's d ≈ 1), T_m += δT_m; scatter δT_m (ρc-weighted)
    to δT_n and add the remaining increment T_m += (T¹ − T⁰ − δT_n)(x_m) (Gerya eqs. 10.16-10.20).
+   At a fixed-temperature node T¹ = T⁰, so the remaining increment there is −δT_n: it gives the markers beside
+   the wall most of their relaxation toward the wall temperature back. ``wall_relaxation=True`` takes δT_n = 0
+   at those nodes instead, so that the markers keep it (the wall is a reservoir: the heat they exchange with it
+   is not the grid's to account for).
 
 T⁰ of step 1 by ``scatter``:
    ``"plain"``    (default) T⁰ = S(T_m), the marker → node scatter alone;
@@ -395,6 +399,7 @@ class TemperatureCycle:
     ``scatter``: how T⁰ is read from the markers, ``"plain"`` (default) or ``"debiased"`` (module doc), with
     ``debias_weight`` w in T⁰ = S + w (S − R S): ½ (default) for markers that hold the field itself, 1 for
     markers that hold its bilinear interpolant (then S = R T); in [0, 1], where the marker cycle is a contraction.
+    ``wall_relaxation``: keep the subgrid relaxation of the markers beside fixed-temperature walls (module doc).
     ``shear_heating``: add H_s = 2η ε̇'_ij ε̇'_ij to H, ``adiabatic_heating``: add H_a = α ρ0 T⁰ (v·g)
     (T in kelvin; explicit, from T⁰), each from the flow and viscosity :meth:`step` is given
     (:mod:`warpmic.heating`).
@@ -403,7 +408,7 @@ class TemperatureCycle:
     def __init__(self, grid: Grid, markers, materials, *, bc: Mapping | None = None, transfer: str = "subgrid",
                  subgrid_diffusion: float = 1.0, field: str = "T", counters: dict | None = None,
                  shear_heating: bool = False, adiabatic_heating: bool = False, scatter: str = "plain",
-                 debias_weight: float = 0.5, **solver_options) -> None:
+                 debias_weight: float = 0.5, wall_relaxation: bool = False, **solver_options) -> None:
         from .materials import MaterialError
 
         if transfer not in TRANSFERS:
@@ -420,10 +425,12 @@ class TemperatureCycle:
             raise ValueError(f"a scene with temperature_bc needs the marker temperatures: markers.add_field({field!r}, T)")
         self.grid, self.markers, self.materials = grid, markers, materials
         self.field, self.transfer, self.subgrid_diffusion = field, transfer, d
-        for name, flag in (("shear_heating", shear_heating), ("adiabatic_heating", adiabatic_heating)):
+        for name, flag in (("shear_heating", shear_heating), ("adiabatic_heating", adiabatic_heating),
+                           ("wall_relaxation", wall_relaxation)):
             if not isinstance(flag, (bool, np.bool_)):
                 raise ValueError(f"{name} must be True or False, got {flag!r}")
         self.shear_heating, self.adiabatic_heating = bool(shear_heating), bool(adiabatic_heating)
+        self.wall_relaxation = bool(wall_relaxation)
         self._heating_cache: dict = {}
         self.solver = ThermalSolver(grid, bc=bc, **solver_options)
         missing = [m.name for m in materials if m.heat_capacity is None or m.thermal_conductivity is None]
@@ -656,6 +663,9 @@ class TemperatureCycle:
         shifted = self._nodal.setdefault("shifted", GridField(grid, "nodes"))
         wp.launch(K.field_kernels(grid.scalar).axpy, dim=self.solver.size,
                   inputs=[old.data.flatten(), delta_nodes.data.flatten(), shifted.data.flatten()], device=grid.device)
+        if self.wall_relaxation:  # no −δT_n at the fixed nodes: the relaxation toward the wall value stays
+            wp.launch(K.cg_kernels(grid.dim, grid.scalar).impose, dim=self.solver.size,
+                      inputs=[shifted.data.flatten(), self.solver.fixed, self.solver.fixed_value], device=grid.device)
         gather(self.temperature, markers, self.field, old=shifted)
 
 
