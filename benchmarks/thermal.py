@@ -162,6 +162,8 @@ def thermal_options(args) -> dict | None:
         options["scatter"] = args.scatter
     if args.debias_weight is not None:
         options["debias_weight"] = args.debias_weight
+    if args.wall_relaxation:
+        options["wall_relaxation"] = True
     return options or None
 
 
@@ -173,7 +175,7 @@ def blankenbach(args, meta) -> list[dict]:
     stokes = stokes or None
     # warm-up: compile every kernel of the step outside the timed runs
     for case in args.cases:
-        scene.run(scene.build(case, 8, device=args.device, stokes=stokes), steps=3, case=case)
+        scene.run(scene.build(case, 8, device=args.device, stokes=stokes, thermal=thermal_options(args)), steps=3, case=case)
     rows = []
     for case in args.cases:
         ref = scene.CASES[case]
@@ -195,6 +197,7 @@ def blankenbach(args, meta) -> list[dict]:
             row["cells"] = n
             row["viscosity_average"] = model.viscosity_average
             row["scatter"], row["debias_weight"] = model.thermal.scatter, model.thermal.debias_weight
+            row["wall_relaxation"] = model.thermal.wall_relaxation
             row["start"] = ("published T0" if initial is None else f"the {previous.grid.cells[-1]}² run's last T"
                             if previous is not None else Path(args.start_file).name)
             row["seconds_total"] = total  # with the coarser runs this one started from
@@ -948,6 +951,8 @@ def main(argv=None) -> None:
     parser.add_argument("--scatter", default=None, choices=("plain", "debiased"),
                         help="the temperature cycle's marker → node T⁰ (default: the library's, plain)")
     parser.add_argument("--debias-weight", type=float, default=None, help="w of the debiased scatter (default 0.5)")
+    parser.add_argument("--wall-relaxation", action="store_true",
+                        help="keep the markers' subgrid relaxation toward fixed wall temperatures")
     parser.add_argument("--courant", type=float, default=None, help="Courant number (default: the scene's)")
     parser.add_argument("--courants", default="", help="comma-separated Courant numbers: the dt study instead of the grids")
     parser.add_argument("--max-seconds", type=float, default=None, help="wall-time budget of each run (stops it unsteady)")
