@@ -52,10 +52,10 @@ def parse_options(text: str) -> dict:
     return out
 
 
-def build(scene, cells: int, start, options: dict, *, device: str, per_cell: int):
+def build(scene, cells: int, start, options: dict, *, device: str, per_cell: int, stokes: str = "direct"):
     thermal = {k: options[k] for k in ("transfer", "subgrid_diffusion", "scatter", "debias_weight", "wall_relaxation") if k in options} or None
     return scene.build("2a", cells, device=device, per_cell=options.get("per_cell", per_cell), courant=options.get("courant", scene.COURANT),
-                       stokes={"method": "direct"}, thermal=thermal, initial=start,
+                       stokes={"method": "direct"} if stokes == "direct" else None, thermal=thermal, initial=start,
                        viscosity_average=options.get("viscosity_average"))
 
 
@@ -109,8 +109,8 @@ def sample(scene, model, before: np.ndarray) -> dict:
 
 
 def run(scene, cells: int, start, options: dict, *, device: str, per_cell: int, steps: int, log_every: int,
-        max_seconds: float, name: str) -> dict:
-    model = build(scene, cells, start, options, device=device, per_cell=per_cell)
+        max_seconds: float, name: str, stokes: str = "direct") -> dict:
+    model = build(scene, cells, start, options, device=device, per_cell=per_cell, stokes=stokes)
     ref = scene.CASES["2a"]
     log, acc, wall = [], [], time.perf_counter()
     for step in range(1, steps + 1):
@@ -170,6 +170,40 @@ def scatter_bias(scene, start_file: str, *, device: str, per_cell: int, interpol
             "row1_top_T0_minus_saved": float((w * (T0[:, -2] - data["T"][:, -2])).sum())}
 
 
+def plot(files: list[str], path: str) -> list[dict]:
+    """Nu and v_rms error (%) against model time of the runs in ``files``: probe JSONs (``runs[].log``) or
+    a ``benchmarks/thermal.py --log-every`` JSON (one ``log``, named by its file's tag)."""
+    import json
+
+    import matplotlib
+
+    matplotlib.use("Agg")
+    import matplotlib.pyplot as plt
+
+    series = []
+    for f in files:
+        data = json.loads(Path(f).read_text())
+        runs = data.get("runs") or [{"variant": "plain", "log": data["log"]}]
+        tag = Path(f).stem.split("2026-12-16")[-1]
+        for run in runs:
+            series.append({"name": f"{run['variant']} {tag}".strip(), "t": [r["t"] for r in run["log"]],
+                           "nusselt": [r["nusselt_error_percent"] for r in run["log"]],
+                           "vrms": [r["vrms_error_percent"] for r in run["log"]]})
+    fig, axes = plt.subplots(1, 2, figsize=(11, 4.2), sharex=True)
+    for ax, key, title in zip(axes, ("nusselt", "vrms"), ("Nu (top, two-point)", "v_rms")):
+        for one in series:
+            ax.plot(one["t"], one[key], label=one["name"])
+        ax.axhspan(-2, 2, color="0.9")
+        ax.set_xlabel("model time")
+        ax.set_ylabel(f"{title} error against Blankenbach 2a [%]")
+        ax.grid(alpha=0.3)
+    axes[0].legend(fontsize=7)
+    fig.suptitle("Blankenbach 2a by the marker cycle, 64², from the fourth-order Eulerian state (grey: ±2 %)", fontsize=9)
+    fig.tight_layout()
+    fig.savefig(path, dpi=120)
+    return series
+
+
 def main(argv=None) -> dict:
     p = argparse.ArgumentParser(description=__doc__.split("\n\n")[0])
     p.add_argument("--device", default="cpu")
@@ -182,12 +216,20 @@ def main(argv=None) -> dict:
     p.add_argument("--variant", action="append", default=None, help="NAME=key:value;key:value (repeatable)")
     p.add_argument("--scatter-bias", action="append", default=None, metavar="FILE[:linear|cubic[:plain|debiased]]",
                    help="instead of runs: the scatter bias of the wall Nu of this saved state (repeatable)")
+    p.add_argument("--stokes", default="direct", choices=("direct", "scene"),
+                   help="the Stokes solver: direct (scipy, CPU) or the scene's iterative default (for the GPU)")
+    p.add_argument("--plot", default=None, metavar="A.json,B.json", help="instead of runs: plot these runs' errors")
     p.add_argument("--tag", default="")
     p.add_argument("--results", default=str(Path(__file__).resolve().parent / "results"))
     args = p.parse_args(argv)
     import warpmic  # noqa: F401  (initialises Warp before the scene)
     from thermal import field_from_file
 
+    if args.plot:
+        stem = Path(args.results) / f"thermal_2a_mic_runs_{args.device}_float64_{metadata(args.device)['date'][:10]}{args.tag}.png"
+        series = plot(args.plot.split(","), str(stem))
+        print(f"wrote {stem}")
+        return {"series": series}
     scene = load_scene("thermal_convection")
     if args.scatter_bias:
         meta = metadata(args.device)
@@ -207,12 +249,13 @@ def main(argv=None) -> dict:
     variants = [v.partition("=") for v in (args.variant or ["default="])]
     meta = metadata(args.device)
     meta.update(case="2a", start=Path(args.start_file).name if args.start_file else "published T0",
-                markers_per_cell=args.per_cell ** 2, stokes="direct", dtype="float64",
+                markers_per_cell=args.per_cell ** 2, stokes=args.stokes, dtype="float64",
                 note="means over each log interval; *_min / *_max the extremes over it")
     runs = []
     for name, _, text in variants:
         runs.append(run(scene, args.cells, start, parse_options(text), device=args.device, per_cell=args.per_cell,
-                        steps=args.steps, log_every=args.log_every, max_seconds=args.max_seconds, name=name))
+                        steps=args.steps, log_every=args.log_every, max_seconds=args.max_seconds, name=name,
+                        stokes=args.stokes))
         stem = Path(args.results) / f"thermal_2a_mic_probe_{device_tag(meta)}_float64_{meta['date'][:10]}{args.tag}"
         write_json(str(stem) + ".json", {"meta": meta, "runs": runs})
     return {"meta": meta, "runs": runs}
