@@ -175,7 +175,8 @@ def blankenbach(args, meta) -> list[dict]:
     stokes = stokes or None
     # warm-up: compile every kernel of the step outside the timed runs
     for case in args.cases:
-        scene.run(scene.build(case, 8, device=args.device, stokes=stokes, thermal=thermal_options(args)), steps=3, case=case)
+        scene.run(scene.build(case, 8, device=args.device, stokes=stokes, thermal=thermal_options(args)), steps=3,
+                  case=case)
     rows = []
     for case in args.cases:
         ref = scene.CASES[case]
@@ -187,7 +188,8 @@ def blankenbach(args, meta) -> list[dict]:
             if previous is None and args.start_file:
                 initial = field_from_file(args.start_file)
             model = scene.build(case, n, device=args.device, per_cell=args.per_cell, courant=args.courant, stokes=stokes,
-                                initial=initial, viscosity_average=args.viscosity_average, thermal=thermal_options(args))
+                                initial=initial, viscosity_average=args.viscosity_average,
+                                thermal=thermal_options(args))
             s = scene.run(model, steady=args.steady, window=args.window, steps=args.max_steps, case=case,
                           max_seconds=args.max_seconds, span=args.span, log_every=args.log_every)
             total += s["seconds"]
@@ -824,7 +826,8 @@ def blob(args, meta) -> dict:
     scene = load_scene("hot_blob")
     out = {"meta": meta, "kappa": scene.KAPPA, "sigma0": scene.WIDTH, "turns": 1.0, "runs": []}
     for n in args.blob_cells:
-        for transfer, scatter in (("values", "plain"), ("increments", "plain"), ("subgrid", "plain"), ("subgrid", "debiased")):
+        for transfer, scatter in (("values", "plain"), ("increments", "plain"), ("subgrid", "plain"),
+                                  ("subgrid", "debiased")):
             run = scene.run(scene.build(n, transfer, device=args.device, scatter=scatter), 1.0)
             out["runs"].append(run)
             print(run, flush=True)

@@ -22,6 +22,20 @@ alone changes the top and bottom wall Nu of a saved state of its own grid (:func
     PYTHONPATH=$PWD python3 benchmarks/thermal_2a_mic.py --cells 32 --steps 300 --log-every 25 \\
         --start-file benchmarks/results/thermal_2a_eulerian_cpu_float64_2026-12-16_s8_order4_64_T.npz \\
         --variant default= --variant increments=transfer:increments
+
+Variant keys of the temperature cycle (session 9): ``scatter:debiased``, ``debias_weight:1``, ``wall_relaxation:true``.
+``--stokes scene`` takes the scene's iterative Stokes solver instead of the direct one (for the GPU). The session-9
+GPU command (128² from the 128² fourth-order state, the plain cycle and the best session-9 options, 100 s each;
+about 4 min on an H100 with the kernels precompiled, ``benchmarks/cuda_precompile.py script`` of the same command
+with ``--device cpu --cells 8 --steps 3``):
+
+    timeout 240 python3 benchmarks/thermal_2a_mic.py --device cuda --stokes scene --cells 128 --steps 100000 \\
+        --log-every 100 --max-seconds 100 --tag _s9_gpu_128 \\
+        --start-file benchmarks/results/thermal_2a_eulerian_cpu_float64_2026-12-16_s8_order4_128_128_T.npz \\
+        --variant plain= --variant debiased_w1_wall='scatter:debiased;debias_weight:1;wall_relaxation:true'
+
+``--plot A.json,B.json`` draws the runs of those files (Nu and v_rms error against model time) into
+``thermal_2a_mic_runs_*.png``.
 """
 
 from __future__ import annotations
@@ -53,7 +67,8 @@ def parse_options(text: str) -> dict:
 
 
 def build(scene, cells: int, start, options: dict, *, device: str, per_cell: int, stokes: str = "direct"):
-    thermal = {k: options[k] for k in ("transfer", "subgrid_diffusion", "scatter", "debias_weight", "wall_relaxation") if k in options} or None
+    keys = ("transfer", "subgrid_diffusion", "scatter", "debias_weight", "wall_relaxation")
+    thermal = {k: options[k] for k in keys if k in options} or None
     return scene.build("2a", cells, device=device, per_cell=options.get("per_cell", per_cell), courant=options.get("courant", scene.COURANT),
                        stokes={"method": "direct"} if stokes == "direct" else None, thermal=thermal, initial=start,
                        viscosity_average=options.get("viscosity_average"))
@@ -67,7 +82,8 @@ def wall_nusselt(T: np.ndarray, h: float) -> dict:
     w[[0, -1]] = 0.5
     w /= w.sum()
     top4, bottom4 = fourth_order_nusselt(T, w, h)
-    return {"nusselt": float((w * (T[:, -2] - T[:, -1])).sum() / h), "nusselt_bottom": float((w * (T[:, 0] - T[:, 1])).sum() / h),
+    return {"nusselt": float((w * (T[:, -2] - T[:, -1])).sum() / h),
+            "nusselt_bottom": float((w * (T[:, 0] - T[:, 1])).sum() / h),
             "nusselt_fourth": top4, "nusselt_fourth_bottom": bottom4}
 
 
@@ -154,7 +170,8 @@ def scatter_bias(scene, start_file: str, *, device: str, per_cell: int, interpol
     data = np.load(start_file)
     f = RegularGridInterpolator((data["x"], data["y"]), data["T"], method=interpolation)
     cells = data["T"].shape[1] - 1
-    model = scene.build("2a", cells, device=device, per_cell=per_cell, stokes={"method": "direct"}, thermal={"scatter": scatter},
+    model = scene.build("2a", cells, device=device, per_cell=per_cell, stokes={"method": "direct"},
+                        thermal={"scatter": scatter},
                         initial=lambda *p: f(np.stack([np.clip(c, a[0], a[-1]) for c, a in zip(p, (data["x"], data["y"]))], axis=-1)))
     T0 = model.thermal.start(wm.GridField(model.grid, "nodes")).numpy()
     w = np.ones(cells + 1)
@@ -198,7 +215,7 @@ def plot(files: list[str], path: str) -> list[dict]:
         ax.set_ylabel(f"{title} error against Blankenbach 2a [%]")
         ax.grid(alpha=0.3)
     axes[0].legend(fontsize=7)
-    fig.suptitle("Blankenbach 2a by the marker cycle, 64², from the fourth-order Eulerian state (grey: ±2 %)", fontsize=9)
+    fig.suptitle("Blankenbach 2a by the marker cycle from the fourth-order Eulerian state (grey: ±2 %)", fontsize=9)
     fig.tight_layout()
     fig.savefig(path, dpi=120)
     return series
@@ -226,7 +243,8 @@ def main(argv=None) -> dict:
     from thermal import field_from_file
 
     if args.plot:
-        stem = Path(args.results) / f"thermal_2a_mic_runs_{args.device}_float64_{metadata(args.device)['date'][:10]}{args.tag}.png"
+        date = metadata(args.device)["date"][:10]
+        stem = Path(args.results) / f"thermal_2a_mic_runs_{args.device}_float64_{date}{args.tag}.png"
         series = plot(args.plot.split(","), str(stem))
         print(f"wrote {stem}")
         return {"series": series}
@@ -238,9 +256,10 @@ def main(argv=None) -> dict:
         for item in args.scatter_bias:
             path, _, how = item.partition(":")
             how, _, scatter = how.partition(":")
-            rows.append(scatter_bias(scene, path, device=args.device, per_cell=args.per_cell, interpolation=how or "linear",
-                                     scatter=scatter or "plain"))
-            print(f"{rows[-1]['cells']}² {rows[-1]['interpolation']} {rows[-1]['scatter']}, {rows[-1]['markers_per_cell']} a cell: "
+            rows.append(scatter_bias(scene, path, device=args.device, per_cell=args.per_cell,
+                                     interpolation=how or "linear", scatter=scatter or "plain"))
+            row = rows[-1]
+            print(f"{row['cells']}² {row['interpolation']} {row['scatter']}, {row['markers_per_cell']} a cell: "
                   + ", ".join(f"{k} {v:+.2f} %" for k, v in rows[-1]["bias_percent"].items()), flush=True)
         stem = Path(args.results) / f"thermal_2a_mic_scatter_bias_{device_tag(meta)}_float64_{meta['date'][:10]}{args.tag}"
         write_json(str(stem) + ".json", {"meta": meta, "rows": rows})

@@ -27,7 +27,8 @@ THERMAL_SCRIPT = textwrap.dedent(
                         thermal_expansion=1.0, radiogenic_heat=1.0),
             wm.Material("b", 2.0, wm.Arrhenius(1.0, 1.0, temperature_offset=1.0), thermal_conductivity=2.0,
                         heat_capacity=1.0)])
-        for scheme, scatter in (("backward_euler", "plain"), ("crank_nicolson", "plain"), ("backward_euler", "debiased")):
+        for scheme, scatter in (("backward_euler", "plain"), ("crank_nicolson", "plain"),
+                                ("backward_euler", "debiased")):
             model = wm.Model(grid, markers, mats, velocity=lambda *x: tuple(0 * c for c in x), max_dt=0.1,
                              temperature_bc={"top" if dim == 2 else "front": 0.0, "left": ("flux", 1.0)},
                              thermal={"scheme": scheme, "scatter": scatter})

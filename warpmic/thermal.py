@@ -36,17 +36,18 @@ The MIC cycle (:class:`TemperatureCycle`, run by :class:`~warpmic.Model` when th
 
 T⁰ of step 1 by ``scatter``:
    ``"plain"``    (default) T⁰ = S(T_m), the marker → node scatter alone;
-   ``"debiased"`` T⁰ = S + ½ (S − R S), S = S(T_m) with the wall temperatures imposed, R = S∘I the round
+   ``"debiased"`` T⁰ = S + w (S − R S), S = S(T_m) with the wall temperatures imposed, R = S∘I the round
    trip nodes → markers → nodes at the markers' places (I the bilinear gather). S is a tent-weighted mean
    over ±h: S(T) = T + ½ M T'' + O(h⁴) per axis, M = Σw d²/Σw (d the marker–node distance; 0.172 h² on a
    regular lattice of 4 a cell, h²/6 for uniform markers), and R S = S + M T'' + O(h⁴): the bilinear gather's
-   own h² error, ½ d (h − d) T'', has the same tent moment as d² for uniform markers. So ½ (S − R S) =
-   −½ M T'' cancels S's h² term (exactly for a quadratic on a regular lattice), with the markers' own
+   own h² error, ½ d (h − d) T'', has the same tent moment as d² for uniform markers. So with w =
+   ``debias_weight`` = ½ (default), ½ (S − R S) = −½ M T'' cancels S's h² term (exactly for a quadratic on a
+   regular lattice; w = 1 for markers that hold the nodal field's bilinear interpolant, S = R T), with the markers' own
    distribution, also beside the walls (the bottom layer of Blankenbach 2a: plain S under-reads the wall
    flux by 4.7 % at 64², every step; the interior cools until the walls balance at a colder state, v_rms
-   −10 %). No memory: nothing to checkpoint, nothing to advect. The nodal change ½ (S − R S) is 1 + ½ (1 −
-   R) on S, at most ×1.5 on the shortest waves, and the marker cycle stays a contraction (R's eigenvalues
-   are in [0, 1], so I (1.5 − 0.5 R) S has its eigenvalues in [0, 1]). Cost: one gather and one scatter more
+   −10 %). No memory: nothing to checkpoint, nothing to advect. The change is 1 + w (1 − R) on S, at most
+   ×(1 + w) on the shortest waves, and for w ∈ [0, 1] the marker cycle stays a contraction (R's eigenvalues
+   λ are in [0, 1], and I (1 + w (1 − R)) S has λ (1 + w (1 − λ)) ∈ [0, 1]). Cost: one gather and one scatter more
    per step. Tried first and dropped (benchmarks/results/README.md, session 9): T⁰ = S + e, e = T¹ − S kept
    from the step before, which keeps the first scatter's bias in the grid and lets e grow at fixed nodes
    under a steady flow (2a 32²: max|e| 0.3).
@@ -395,7 +396,7 @@ class TemperatureCycle:
     ``scheme``, ``rtol``, ``atol``, ``max_iterations``, ``check_every``: :class:`ThermalSolver`.
     ``counters``: a dict that receives the 1-element float64 device arrays ``nusselt``,
     ``nusselt_bottom``, ``mean_temperature`` (updated each step, from T¹), and with ``scatter="debiased"``
-    ``scatter_correction``, max|½ (S − R S)| [K] over the nodes, the step's largest T⁰ correction.
+    ``scatter_correction``, max|w (S − R S)| [K] over the nodes, the step's largest T⁰ correction.
     ``scatter``: how T⁰ is read from the markers, ``"plain"`` (default) or ``"debiased"`` (module doc), with
     ``debias_weight`` w in T⁰ = S + w (S − R S): ½ (default) for markers that hold the field itself, 1 for
     markers that hold its bilinear interpolant (then S = R T); in [0, 1], where the marker cycle is a contraction.
@@ -626,7 +627,7 @@ class TemperatureCycle:
         return solution
 
     def _debias(self, start: GridField) -> None:
-        """``scatter="debiased"``: T⁰ += ½ (T⁰ − R T⁰) at the free nodes, R T⁰ the ρc-weighted scatter of T⁰
+        """``scatter="debiased"``: T⁰ += w (T⁰ − R T⁰) at the free nodes, R T⁰ the ρc-weighted scatter of T⁰
         gathered to the markers (module doc); ``start`` holds S with the wall values imposed."""
         from ._kernels.interpolation_kernels import SET, transfer_kernels
 
@@ -642,8 +643,8 @@ class TemperatureCycle:
         largest = self.counters["scatter_correction"]
         largest.zero_()
         wp.launch(K.field_kernels(grid.scalar).sharpen, dim=self.solver.size, device=grid.device,
-                  inputs=[start.data.flatten(), smoothed.data.flatten(), self.solver.fixed, grid.scalar(self.debias_weight),
-                          largest])
+                  inputs=[start.data.flatten(), smoothed.data.flatten(), self.solver.fixed,
+                          grid.scalar(self.debias_weight), largest])
 
     def _subgrid(self, old: GridField, dt) -> None:
         """Gerya's subgrid diffusion, then the remaining increment (module doc, ``"subgrid"``)."""
