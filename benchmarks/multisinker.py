@@ -19,6 +19,8 @@ outside the clock):
 - ``multigrid_edge`` / ``multigrid_noedge``: with / without the stiff-edge blocks (``edge_blocks``,
   the default since session 8: exact 2 × 2 solves on the node pairs that a staircase's convex-corner
   stiff edges couple; :func:`warpmic.stokes.multigrid.stiff_edge_sets`);
+- ``multigrid_galerkin``: the default with Galerkin coarse operators R A P instead of rediscretised
+  ones (``coarse="galerkin"``, :mod:`warpmic.stokes.galerkin`; session 9);
 - ``direct``: scipy's sparse LU, where it fits (2D up to 256², 3D up to 24³), the reference for
   the velocity error ``err_v`` = max |v − v_direct| / max |v_direct| of each iterative row.
 
@@ -76,6 +78,7 @@ METHOD_OPTIONS = {
     "multigrid_lsc": dict(method="multigrid", schur="lsc", schur_cycles=4),  # BFBT scaled by diag A
     "multigrid_edge": dict(method="multigrid", edge_blocks=True),  # stiff-edge blocks (session 8; the default)
     "multigrid_noedge": dict(method="multigrid", edge_blocks=False),  # the session-7 default
+    "multigrid_galerkin": dict(method="multigrid", coarse="galerkin"),  # Galerkin coarse levels R A P (session 9)
     "direct": dict(method="direct"),
 }
 RADIUS = {2: 0.05, 3: 0.075}  # 6.4 cells at 128², 2.4 cells at 32³
@@ -174,6 +177,11 @@ def sphere_rows(args) -> list[dict]:
     option_sets = json.loads(args.sphere_options) if args.sphere_options else [{}]
     rows = []
     for options in option_sets:
+        warm = wm.Grid((8,) * 3, (1.0,) * 3, device=device, dtype=dtype)  # compile outside the timed solves
+        with warnings.catch_warnings():
+            warnings.simplefilter("ignore")
+            wm.solve_stokes(warm, method="multigrid", rtol=1e-3, viscosity=sphere_fields(warm, "staircase")[0],
+                            density=1.0, gravity=(0.0, 0.0, -1.0), **dict(dict(coarsest_size=50), **options))
         for mean in args.sphere_means.split(","):
             for n in (int(v) for v in args.sphere_sizes.split(",")):
                 grid = wm.Grid((n,) * 3, (1.0,) * 3, device=device, dtype=dtype)

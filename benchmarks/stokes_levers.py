@@ -53,6 +53,7 @@ import warnings
 from pathlib import Path
 
 import numpy as np
+import scipy.sparse as sp
 import scipy.sparse.linalg as spla
 import warp as wp
 
@@ -61,14 +62,18 @@ sys.path.insert(0, str(ROOT))
 sys.path.insert(0, str(ROOT / "benchmarks"))
 
 import warpmic as wm  # noqa: E402
-from warpmic.stokes.assembly import assemble  # noqa: E402
+from warpmic._kernels import multigrid_kernels as MK  # noqa: E402
+from warpmic.stokes.assembly import assemble, velocity_block  # noqa: E402
 from warpmic.stokes.krylov import givens  # noqa: E402
-from warpmic.stokes.multigrid import MultigridPreconditioner  # noqa: E402
+from warpmic.stokes.multigrid import MultigridPreconditioner, rigid_body_modes, stiff_edge_sets  # noqa: E402
 from warpmic.stokes.system import StokesSystem  # noqa: E402
 from _common import metadata, write_json, write_table  # noqa: E402
 from sphere_reference import CENTRE, R, sphere_fields  # noqa: E402
 
 RESULTS = ROOT / "benchmarks" / "results"
+# the numpy cycle's coarse operators (:class:`NumpyCycle`), as lever prefixes: "<prefix>_lumped" (FGMRES with
+# the lumped Schur), "<prefix>_exact" (the exact Schur), "<prefix>_cg" (the velocity block alone, CG)
+COARSE = {"redisc": "rediscretised", "galerkin": "galerkin", "galerkin1": "galerkin1"}
 LEVERS = ("exact_lumped", "exact_exact", "mg_exact", "mg_lumped", "default", "velocity_cg")
 
 
@@ -110,7 +115,14 @@ class Problem:
 
     def __init__(self, n: int, mean: str, device) -> None:
         grid = wm.Grid((n,) * 3, (1.0,) * 3, device=device)
-        viscosity, density, _ = sphere_fields(grid, mean)
+        if mean.startswith("sinkers"):  # "sinkers8": benchmarks/multisinker.py's 3D family at Δη = 1e6
+            from multisinker import RADIUS
+            from warpmic.analytical import MultiSinker
+
+            scene = MultiSinker(3, int(mean[7:]), contrast=1e6, radius=RADIUS[3], seed=0)
+            viscosity, density = scene.viscosity, scene.density
+        else:
+            viscosity, density, _ = sphere_fields(grid, mean)
         self.grid, self.n, self.mean = grid, n, mean
         self.viscosity, self.density = viscosity, density
         self.system = StokesSystem(grid, viscosity, density=density, gravity=(0.0, 0.0, -1.0))
@@ -127,6 +139,7 @@ class Problem:
         self._lu = None
         self.a_solves = 0
         self.lu_max, self.cg_rtol = 24, 1e-10
+        self.max_iterations = 300  # the numpy FGMRES's basis (two vectors of K's size per iteration)
         self.cg_iterations: list[int] = []
 
     @property
@@ -212,6 +225,222 @@ class Problem:
         return apply
 
 
+def transfer_matrix(fine, coarse) -> sp.csr_matrix:
+    """P (fine velocity rows × coarse ones) of :func:`~warpmic._kernels.multigrid_kernels.transfer_kernels`'
+    prolongation between two levels of :class:`MultigridPreconditioner` (its restriction is
+    (h_f/h_c)^dim Pᵀ): per component the Kronecker product of the 1D lattice weights along each axis
+    (the ghost rules of the coarse lattice in the wall strips), Dirichlet rows and columns along the
+    component's own axis dropped. Checked against the kernel in :func:`check_transfer`."""
+    fs, cs = fine.system, coarse.system
+    fg, cg = fs.grid, cs.grid
+    blocks = []
+    for d in range(fg.dim):
+        at = ("vx", "vy", "vz")[d]
+        ghost = np.array(coarse.lattices[d].ghost, dtype=np.float64).reshape(fg.dim, 4)
+        factors = []
+        for k in range(fg.dim):
+            nf, nc = fg.shape(at)[k], cg.shape(at)[k]
+            x = fg.origin[k] + (np.arange(nf) + fg.offset(at)[k]) * fg.spacing[k]
+            s = (x - (cg.origin[k] + cg.offset(at)[k] * cg.spacing[k])) / cg.spacing[k]
+            a_lo, b_lo, a_hi, b_hi = ghost[k]
+            i0 = np.clip(np.floor(s).astype(int), 0, nc - 2)
+            f = s - i0
+            w0, w1 = 1.0 - f, f.copy()
+            lo, hi = s < 0.0, s > nc - 1
+            w0[lo], w1[lo] = 1.0 + s[lo] - s[lo] * a_lo, -s[lo] * b_lo
+            t = s[hi] - (nc - 1)
+            w0[hi], w1[hi] = t * b_hi, 1.0 - t + t * a_hi
+            M = sp.coo_matrix((np.concatenate([w0, w1]), (np.tile(np.arange(nf), 2), np.concatenate([i0, i0 + 1]))),
+                              shape=(nf, nc)).tocsr()
+            if k == d:  # the wall nodes of the own axis are Dirichlet (a free surface's are unknowns)
+                keep_f, keep_c = np.ones(nf), np.ones(nc)
+                keep_f[0] = keep_c[0] = 0.0
+                if d != fs.open_axis:
+                    keep_f[-1] = keep_c[-1] = 0.0
+                M = sp.diags(keep_f) @ M @ sp.diags(keep_c)
+            factors.append(M)
+        block = factors[0]
+        for M in factors[1:]:
+            block = sp.kron(block, M)
+        blocks.append(block)
+    P = sp.block_diag(blocks).tocsr()
+    P.eliminate_zeros()
+    return P
+
+
+def check_transfer(mg: MultigridPreconditioner, P: list, *, seed: int = 0) -> float:
+    """max |P x − prolong(x)| / max |prolong(x)| over the levels (x random): the kernel against the matrix."""
+    rng = np.random.default_rng(seed)
+    worst = 0.0
+    for index, M in enumerate(P):
+        fine, coarse = mg.levels[index], mg.levels[index + 1]
+        x = rng.standard_normal(coarse.system.velocity_size)
+        coarse.x.assign(x)
+        fine.x.zero_()
+        fine.b.zero_()
+        grid, sc = fine.system.grid, fine.system.grid.scalar
+        prolong, _ = MK.transfer_kernels(grid.dim, sc)
+        cx, fx = coarse.system._velocity_views(coarse.x), fine.system._velocity_views(fine.x)
+        for d in range(grid.dim):
+            at = ("vx", "vy", "vz")[d]
+            origin = grid.vec(*(o + f * h for o, f, h in zip(grid.origin, grid.offset(at), grid.spacing)))
+            wp.launch(prolong, dim=fine.system.shapes[d], device=grid.device,
+                      inputs=[cx[d], coarse.lattices[d], coarse.system.cells_v, fx[d], origin, grid.vec(*grid.spacing),
+                              d, fine.system.cells_v, int(d == fine.system.open_axis)])
+        y = fine.x.numpy().astype(np.float64)
+        worst = max(worst, float(np.abs(M @ x - y).max() / np.abs(y).max()))
+    return worst
+
+
+class NumpyCycle:
+    """The production velocity solve in numpy, with the coarse operators chosen by ``coarse``:
+
+    - ``"rediscretised"``: the library's (each level's StokesSystem with the coarsened viscosity,
+      assembled), with the library's Chebyshev bounds: reproduces :meth:`Problem.mg_velocity` (a check);
+    - ``"galerkin"``: A_{l+1} = R A_l P on every coarse level (R = (h_f/h_c)^dim Pᵀ, the kernels' pair);
+    - ``"galerkin1"``: the first coarse level R A_0 P, the ones below rediscretised.
+
+    The same smoother (``smoothing_steps`` Chebyshev iterations of D⁻¹A on [0.05, 1.15] λ_max, λ_max by
+    20 power iterations, D the diagonal of the level's matrix), the coarsest level by a sparse LU, the
+    fine level's rigid-body deflation and stiff-edge blocks around the cycle, and the inner CG of the
+    production rule (4 steps with two bodies or more)."""
+
+    def __init__(self, problem: Problem, coarse: str) -> None:
+        mg = problem.preconditioner()
+        self.problem, self.coarse, self.mg = problem, coarse, mg
+        levels = mg.levels
+        self.P = [transfer_matrix(f, c) for f, c in zip(levels[:-1], levels[1:])]
+        self.scale = [float(np.prod([a / b for a, b in zip(f.system.grid.spacing, c.system.grid.spacing)]))
+                      for f, c in zip(levels[:-1], levels[1:])]
+        t0 = time.perf_counter()
+        A = [problem.A.tocsr()]
+        for index, (P, scale) in enumerate(zip(self.P, self.scale)):
+            if coarse == "galerkin" or (coarse == "galerkin1" and index == 0):
+                Ac = (scale * (P.T @ A[-1] @ P)).tocsr()
+                diag = Ac.diagonal()
+                empty = diag == 0.0  # the coarse Dirichlet rows (no column of P): any positive diagonal
+                Ac = (Ac + sp.diags(np.where(empty, float(np.median(diag[~empty])), 0.0))).tocsr()
+            else:
+                Ac = velocity_block(levels[index + 1].system).tocsr()
+            Ac.eliminate_zeros()
+            A.append(Ac)
+        self.A = A
+        self.setup_seconds = time.perf_counter() - t0
+        self.nnz_per_row = [a.nnz / a.shape[0] for a in A]
+        self.inv_diag = [1.0 / a.diagonal() for a in A]
+        self.lam = []
+        rng = np.random.default_rng(1)
+        for index, (a, dinv) in enumerate(zip(A, self.inv_diag)):
+            if coarse == "rediscretised":  # the library's own bounds: the same cycle
+                self.lam.append((levels[index].lam_min, levels[index].lam_max))
+                continue
+            v = rng.standard_normal(a.shape[0])
+            for _ in range(mg.eigen_iterations):
+                w = dinv * (a @ v)
+                lam = np.linalg.norm(w) / np.linalg.norm(v)
+                v = w / np.linalg.norm(w)
+            lo, hi = mg.chebyshev_interval
+            self.lam.append((lo * lam, hi * lam))
+        self.lu = spla.splu(A[-1].tocsc())
+        self.steps = mg.smoothing_steps
+        system = problem.system
+        modes = rigid_body_modes(system, interior_only=mg.deflate == "auto") if mg.deflate else None
+        self.Z = None
+        if modes is not None:
+            self.Z = sp.csr_matrix(modes)
+            E = (self.Z @ (A[0] @ self.Z.T)).toarray()
+            self.E_inv = np.linalg.pinv(0.5 * (E + E.T), rcond=1e-10, hermitian=True)
+        self.edges = stiff_edge_sets(system) if mg.edge_blocks else None
+        if self.edges is not None:
+            sets = self.edges
+            used = sets >= 0
+            inv = []
+            for row in sets:
+                idx = row[row >= 0]
+                inv.append((idx, np.linalg.inv(A[0][idx][:, idx].toarray())))
+            self.edge_inv = inv
+        self.inner = 4 if self.Z is not None and self.Z.shape[0] // 6 >= 2 else 1
+
+    def smooth(self, index: int, x: np.ndarray, b: np.ndarray, steps: int, zero_start: bool) -> np.ndarray:
+        a, dinv = self.A[index], self.inv_diag[index]
+        lo, hi = self.lam[index]
+        theta, delta = 0.5 * (hi + lo), 0.5 * (hi - lo)
+        sigma = theta / delta
+        rho = 1.0 / sigma
+        r = b.copy() if zero_start else b - a @ x
+        d = dinv * r / theta
+        for _ in range(steps):
+            rho_new = 1.0 / (2.0 * sigma - rho)
+            r = r - a @ d
+            x = x + d
+            d = rho_new * rho * d + 2.0 * rho_new / delta * dinv * r
+            rho = rho_new
+        return x
+
+    def vcycle(self, index: int, b: np.ndarray) -> np.ndarray:
+        if index == len(self.A) - 1:
+            return self.lu.solve(b)
+        x = self.smooth(index, np.zeros_like(b), b, self.steps, True)
+        r = b - self.A[index] @ x
+        xc = self.vcycle(index + 1, self.scale[index] * (self.P[index].T @ r))
+        x = x + self.P[index] @ xc
+        return self.smooth(index, x, b, self.steps, False)
+
+    def corrected(self, b, correction, inner):
+        A = self.A[0]
+        x = correction(b)
+        x = x + inner(b - A @ x)
+        return x + correction(b - A @ x)
+
+    def deflation(self, r):
+        return self.Z.T @ (self.E_inv @ (self.Z @ r))
+
+    def edge(self, r):
+        x = np.zeros_like(r)
+        for idx, inv in self.edge_inv:
+            x[idx] += inv @ r[idx]
+        return x
+
+    def velocity(self, b: np.ndarray) -> np.ndarray:
+        cycle = lambda r: self.vcycle(0, r)  # noqa: E731
+        deflated = cycle if self.Z is None else (lambda r: self.corrected(r, self.deflation, cycle))
+        solve = deflated if self.edges is None else (lambda r: self.corrected(r, self.edge, deflated))
+        if self.inner <= 1:
+            return solve(b)
+        A = self.A[0]
+        x, r = np.zeros_like(b), b.copy()
+        z = solve(r)
+        p, rz = z.copy(), r @ z
+        for k in range(self.inner):
+            q = A @ p
+            alpha = rz / (p @ q)
+            x, r = x + alpha * p, r - alpha * q
+            if k == self.inner - 1:
+                break
+            z = solve(r)
+            rz, rz_old = r @ z, rz
+            p = z + (rz / rz_old) * p
+        return x
+
+
+def cg(A, precondition, f: np.ndarray, *, rtol: float, max_iterations: int = 400) -> tuple[np.ndarray, int]:
+    """Preconditioned CG on A v = f from 0: (v, iterations)."""
+    x, r = np.zeros_like(f), f.copy()
+    norm = np.linalg.norm(f)
+    z = precondition(r)
+    p, rz = z.copy(), r @ z
+    for k in range(1, max_iterations + 1):
+        q = A @ p
+        alpha = rz / (p @ q)
+        x, r = x + alpha * p, r - alpha * q
+        if np.linalg.norm(r) <= rtol * norm:
+            return x, k
+        z = precondition(r)
+        rz, rz_old = r @ z, rz
+        p = z + (rz / rz_old) * p
+    return x, max_iterations
+
+
 def lever_row(problem: Problem, lever: str, rtol: float) -> dict:
     t0 = time.perf_counter()
     problem.a_solves = 0
@@ -226,6 +455,22 @@ def lever_row(problem: Problem, lever: str, rtol: float) -> dict:
         return dict(iterations=k, residual=float("nan"), seconds=time.perf_counter() - t0, a_solves=0)
     problem.cg_iterations = []
     problem.preconditioner()
+    extra = {}
+    if lever.split("_")[0] in COARSE:  # the numpy V-cycle with rediscretised / Galerkin coarse levels
+        cycle = NumpyCycle(problem, COARSE[lever.split("_")[0]])
+        extra = dict(setup_seconds=cycle.setup_seconds, nnz_per_row=",".join(f"{v:.0f}" for v in cycle.nnz_per_row),
+                     levels=len(cycle.A), inner=cycle.inner)
+        if lever.startswith("redisc"):
+            extra["transfer_error"] = check_transfer(problem.mg, cycle.P)
+        velocity = cycle.velocity
+        pressure = (lambda q: problem.lumped * q) if lever.endswith("lumped") else problem.schur_solve
+        if lever.endswith("cg"):  # the velocity block alone, CG with this cycle
+            _, k = cg(problem.A, velocity, problem.b[: problem.nv], rtol=rtol)
+            return dict(iterations=k, residual=float("nan"), seconds=time.perf_counter() - t0, a_solves=0, **extra)
+        x, iterations, history = fgmres(lambda v: problem.K @ v, problem.block(velocity, pressure), problem.b, rtol=rtol,
+                                        max_iterations=problem.max_iterations)
+        residual = float(np.linalg.norm(problem.b - problem.K @ x) / np.linalg.norm(problem.b))
+        return dict(iterations=iterations, residual=residual, seconds=time.perf_counter() - t0, a_solves=0, **extra)
     lumped = lambda q: problem.lumped * q  # noqa: E731
     exact_p = problem.schur_solve
     velocity, pressure = {
@@ -234,7 +479,8 @@ def lever_row(problem: Problem, lever: str, rtol: float) -> dict:
         "mg_exact": (problem.mg_velocity, exact_p),
         "mg_lumped": (problem.mg_velocity, lumped),
     }[lever]
-    x, iterations, history = fgmres(lambda v: problem.K @ v, problem.block(velocity, pressure), problem.b, rtol=rtol)
+    x, iterations, history = fgmres(lambda v: problem.K @ v, problem.block(velocity, pressure), problem.b, rtol=rtol,
+                                    max_iterations=problem.max_iterations)
     residual = float(np.linalg.norm(problem.b - problem.K @ x) / np.linalg.norm(problem.b))
     inner = float(np.mean(problem.cg_iterations)) if problem.cg_iterations else float("nan")
     return dict(iterations=iterations, residual=residual, seconds=time.perf_counter() - t0, a_solves=problem.a_solves,
@@ -347,6 +593,7 @@ def main() -> None:
     parser.add_argument("--sanity-max", type=int, default=16, help="exact_exact only up to this n")
     parser.add_argument("--rtol", type=float, default=1e-8)
     parser.add_argument("--lu-max", type=int, default=24)
+    parser.add_argument("--max-iterations", type=int, default=300, help="the numpy FGMRES's basis length (memory)")
     parser.add_argument("--spectrum", action="store_true")
     parser.add_argument("--k", type=int, default=12)
     parser.add_argument("--dense-max", type=int, default=4096)
@@ -362,6 +609,7 @@ def main() -> None:
         for n in (int(v) for v in args.sizes.split(",")):
             problem = Problem(n, mean, device)
             problem.lu_max = args.lu_max
+            problem.max_iterations = args.max_iterations
             for lever in levers:
                 if lever == "exact_exact" and n > args.sanity_max:
                     continue

@@ -107,6 +107,11 @@ STOKES_SCRIPT = textwrap.dedent(
             stiff["xy"][2, 2, 1] = stiff["xy"][3, 3, 1] = 1e6
             wm.solve_stokes(grid, viscosity=stiff, density=lambda *x: x[-1], method="multigrid", rtol=1e-3,
                             coarsest_size=20, edge_blocks=True)
+        # Galerkin coarse levels (session 9): stencil probing, R A P windows at the walls, ELL products
+        wm.solve_stokes(grid, viscosity=two, density=lambda *x: x[-1], method="multigrid", rtol=1e-3, coarsest_size=20,
+                        coarse="galerkin")
+        wm.StokesSolver(grid, method="multigrid", coarsest_size=20, rtol=1e-3, bc={top: "free_surface"},
+                        coarse="galerkin").solve(eta, density=lambda *x: 1.0 + x[0])
         from warpmic.surface import Topography
         for wall in (False, True):
             surface = Topography(grid, 0.9 if not wall else 1.0, wall=wall)

@@ -196,14 +196,20 @@ class GridTransferKernels(NamedTuple):
     restrict: wp.Kernel
 
 
+class TransferFuncs(NamedTuple):
+    """The device functions of one prolongation weight (shared by the transfer and Galerkin kernels)."""
+
+    weights: wp.Function  # (lattice, point) -> per-axis nodes i0, i1 and weights w0, w1
+    corner: wp.Function  # (i0, i1, w0, w1, c) -> corner c's node and weight
+    position: wp.Function  # (node, origin, h) -> its point
+    unknown: wp.Function  # (node, d, cells, open_hi) -> not a Dirichlet wall node of v_d
+
+
 @functools.cache
-def transfer_kernels(dim: int, scalar: type) -> GridTransferKernels:
-    """Prolongation (add the interpolated coarse correction) and restriction (its transpose)."""
+def transfer_funcs(dim: int, scalar: type) -> TransferFuncs:
+    """Multilinear weights of a fine v_d node on the coarse lattice (ghost rules in the wall strips)."""
     vec, veci, _, _, Lattice = types(dim, scalar)
-    array = wp.array(dtype=scalar, ndim=dim)
-    read, add = index_funcs(dim, scalar)
     sample_weights = axis_funcs(scalar)[0]
-    corners = 2**dim
     get = component_funcs(dim, scalar)[0]
 
     @wp.func
@@ -246,6 +252,18 @@ def transfer_kernels(dim: int, scalar: type) -> GridTransferKernels:
         """Whether v_d node n is an unknown (not a Dirichlet wall node; a free-surface wall's are)."""
         nd = get(n, d)
         return nd != 0 and (nd != get(cells, d) or open_hi != 0)
+
+    return TransferFuncs(weights, corner, position, unknown)
+
+
+@functools.cache
+def transfer_kernels(dim: int, scalar: type) -> GridTransferKernels:
+    """Prolongation (add the interpolated coarse correction) and restriction (its transpose)."""
+    vec, veci, _, _, Lattice = types(dim, scalar)
+    array = wp.array(dtype=scalar, ndim=dim)
+    read, add = index_funcs(dim, scalar)
+    corners = 2**dim
+    weights, corner, position, unknown = transfer_funcs(dim, scalar)
 
     @wp.func
     def prolong_at(coarse: array, lat: Lattice, n: veci, origin: vec, h: vec, d: int, cells_c: veci, open_hi: int) -> scalar:

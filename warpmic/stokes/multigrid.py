@@ -145,6 +145,8 @@ _MEANS = ("arithmetic", "geometric", "harmonic", "maximum")  # the coarsen_kerne
 # Schur-complement approximations: the lumped SIMPLE diagonal (default), BFBT with w = √η_eff
 # (w-BFBT, Rudi et al. 2017) or w = diag A (scaled BFBT / LSC), at the velocity nodes
 SCHUR = ("lumped", "wbfbt", "lsc")
+# coarse velocity operators: rediscretised with coarsened viscosities (default), or Galerkin R A P (.galerkin)
+COARSE = ("rediscretised", "galerkin")
 
 
 def coarsen_viscosity(fine: StokesSystem, coarse: StokesSystem, *, mean: str = "arithmetic") -> None:
@@ -234,9 +236,13 @@ class _Level:
             self.lattices.append(lattice(grid, _COMPONENTS[d], ghost))
         self.dense = None
         self.fused = False  # residuals b − A x by the fused sweep (MultigridPreconditioner's ``fused``)
+        self.matrix = None  # a Galerkin level's operator (.galerkin.SparseMatrix), applied instead of the stencil
 
     def apply_A(self, x: wp.array, out: wp.array, *, alpha: float = 1.0, y: wp.array | None = None, beta: float = 0.0) -> None:
         """out = α A x + β y (A = velocity block)."""
+        if self.matrix is not None:
+            self.matrix.apply(x, out, alpha=alpha, y=y, beta=beta)
+            return
         if self.fused and alpha == -1.0 and beta == 1.0 and y is not None:
             fused_sweeps.residual(self.system, x, y, out)
             return
@@ -460,6 +466,8 @@ class MultigridPreconditioner:
     _edge = None
     _edge_eta = None  # the viscosities of the last stiff-edge set-up (``reuse``)
     edge_setups = 0  # stiff-edge set-ups that found blocks (graphs holding none survive a refresh)
+    coarse = "rediscretised"
+    _galerkin = None  # the Galerkin coarse matrices (.galerkin.GalerkinHierarchy) with coarse="galerkin"
 
     def __init__(self, system: StokesSystem, *, smoothing_steps: int = 4, coarsest_size: int = 1500,
                  max_levels: int = 20, eigen_iterations: int = 20, viscosity_mean: str = "arithmetic",
@@ -467,7 +475,10 @@ class MultigridPreconditioner:
                  inner_iterations: int | None = None, smoothing_growth: int = 1, deflate: bool | str = "auto",
                  use_cuda_graph: bool = True, precision: str = "working", fused: bool = False,
                  reuse_tolerance: float = 0.1, schur: str = "lumped", schur_cycles: int = 4,
-                 schur_fssa: bool = True, edge_blocks: bool = True) -> None:
+                 schur_fssa: bool = True, edge_blocks: bool = True, coarse: str = "rediscretised") -> None:
+        if coarse not in COARSE:
+            raise ValueError(f"coarse must be one of {COARSE}, got {coarse!r}")
+        self.coarse = coarse
         self.schur_fssa = bool(schur_fssa)  # with FSSA on: the lumped Ŝ⁻¹ plus its translation mode (.fssa_schur)
         if edge_blocks not in (True, False):
             raise ValueError(f"edge_blocks must be True or False, got {edge_blocks!r}")
@@ -500,7 +511,7 @@ class MultigridPreconditioner:
                 self._system32, smoothing_steps=smoothing_steps, coarsest_size=coarsest_size, max_levels=max_levels,
                 eigen_iterations=eigen_iterations, viscosity_mean=viscosity_mean, cycle=cycle,
                 chebyshev_interval=chebyshev_interval, inner_iterations=1, smoothing_growth=smoothing_growth,
-                deflate=False, use_cuda_graph=False, fused=fused, schur_fssa=False, edge_blocks=False)
+                deflate=False, use_cuda_graph=False, fused=fused, schur_fssa=False, edge_blocks=False, coarse=coarse)
             max_levels = 1
         self.system = system
         self.reuse_tolerance = float(reuse_tolerance)
@@ -543,6 +554,14 @@ class MultigridPreconditioner:
         self.fused = bool(fused)  # fused sweeps (:mod:`.fused`): same values, fewer bytes per sweep
         for level in self.levels:
             level.fused = self.fused
+        self._galerkin = None
+        if self.coarse == "galerkin" and len(self.levels) > 1:
+            from .galerkin import GalerkinHierarchy
+
+            self._galerkin = GalerkinHierarchy(self.levels)  # the patterns; refresh() computes the values
+            for level, matrix in zip(self.levels[1:], self._galerkin.matrices[1:]):
+                level.matrix = matrix
+                level.fused = False  # (the fused sweeps are the stencil's)
         self.schur_inv = grid.zeros("centers")  # Ŝ⁻¹ at the cells (scaled continuity rows)
         self._bfbt = None  # w-BFBT (``schur``): the pressure multigrid and its buffers (:meth:`_bfbt_setup`)
         self.input = system.zeros()
@@ -622,11 +641,16 @@ class MultigridPreconditioner:
             coarsen_viscosity(fine.system, coarse.system, mean=self.viscosity_mean)
             coarsen_fssa(fine.system, coarse.system)
             coarse.system._fill_inv_diag(coarse.inv_diag)
+        if self._galerkin is not None:  # R A P on every coarse level, from the fine operator as it is now
+            self._galerkin.update()
+            for level in self.levels[1:]:
+                level.matrix.diagonal_inverse(level.inv_diag)
         coarsest = self.levels[-1]
         if self._cycle32 is None and coarsest.system.velocity_size <= 4 * self.coarsest_size:
             eta = {at: v.copy() for at, v in coarsest.system.eta_np.items()}  # a few thousand values
             if coarsest.dense is None or coarsest.system.fssa_enabled or self._stale(self._inverted_eta, eta, reuse):
-                A_inv = dense_inverse(velocity_block(coarsest.system).toarray()).astype(grid.dtype)
+                block = velocity_block(coarsest.system) if coarsest.matrix is None else coarsest.matrix.scipy()
+                A_inv = dense_inverse(block.toarray()).astype(grid.dtype)
                 if coarsest.dense is None:
                     coarsest.dense = wp.array(A_inv, dtype=grid.scalar, device=grid.device)
                 else:
@@ -946,7 +970,7 @@ class MultigridPreconditioner:
         tape.launch(start, dim=n, inputs=[level.r, level.inv_diag, sc(1.0 / theta), level.d], device=dev)
         for _ in range(steps):
             rho_new = 1.0 / (2.0 * sigma - rho)
-            if self.fused:  # the two launches below in one (:mod:`.fused`)
+            if level.fused:  # the two launches below in one (:mod:`.fused`; not on a Galerkin level)
                 fused_sweeps.chebyshev_step(level, rho_new * rho, 2.0 * rho_new / delta)
                 rho = rho_new
                 continue
@@ -1243,7 +1267,8 @@ def default_restart(size: int, itemsize: int, *, flexible: bool = False, budget_
 
 _PRECONDITIONER_OPTIONS = ("smoothing_steps", "coarsest_size", "viscosity_mean", "cycle", "chebyshev_interval",
                            "eigen_iterations", "inner_iterations", "smoothing_growth", "deflate", "use_cuda_graph",
-                           "precision", "fused", "reuse_tolerance", "schur", "schur_cycles", "schur_fssa", "edge_blocks")
+                           "precision", "fused", "reuse_tolerance", "schur", "schur_cycles", "schur_fssa", "edge_blocks",
+                           "coarse")
 
 
 def preconditioner_options(options: dict) -> dict:

@@ -1,0 +1,433 @@
+"""Galerkin coarse operators of the velocity V-cycle: A_c = R A_f P on the device (issue 16).
+
+P is the prolongation of :func:`.multigrid_kernels.transfer_kernels` (multilinear weights of each fine
+v_d node on the coarse v_d lattice, ghost rules in the wall strips, Dirichlet rows and columns out)
+and R = (Π_k h_f,k / h_c,k) Pᵀ its restriction, so the coarse operator the cycle sees is
+
+    (A_c)_IJ = s Σ_f Σ_g P_fI (A_f)_fg P_gJ,   s = Π_k h_f,k / h_c,k.
+
+Matrices are in ELL layout over the flat velocity rows (v_x, v_y[, v_z] in C order, as
+:class:`~warpmic.stokes.system.StokesSystem` lays them out): ``width`` slots a row, slot k of row i at
+k · rows + i (consecutive rows' k-th entries are adjacent: coalesced on the GPU), a column −1 an
+empty slot. Rows and columns are decoded to (component, node index)
+through a :class:`Layout`. One thread per coarse row I walks the fine rows f of P's column I (a
+window of fine nodes around I, weights from the transfer functions, so P here is the kernels' P),
+their stencil entries g and the coarse corners J of P's row g, and adds into row I's slot of
+J − I (a box of offsets, ``radius`` per axis, per component): no atomics, so the sum is
+deterministic. The symbolic pass flags the slots (and counts any J outside the box, which the
+host turns into a larger box); the numeric pass accumulates through the slot → ELL position table.
+
+The fine operator itself is read off the matrix-free one by probing: 3^dim colours per component
+(node index mod 3 along each axis), whose nodes are at least three apart, so within one row's
+stencil (offsets −1..1 per axis) each colour has at most one column.
+"""
+
+import functools
+from typing import NamedTuple
+
+import warp as wp
+
+from .lattice import axis_funcs, types
+from .multigrid_kernels import transfer_funcs
+
+
+@functools.cache
+def layout_type(dim: int, scalar: type):
+    """The :class:`Layout` struct of one (dimension, scalar): where each velocity component's rows start."""
+    veci = types(dim, scalar)[1]
+
+    @wp.struct
+    class Layout:
+        start: wp.vec4i  # first flat row of v_x, v_y, v_z and the end (2D: start[2] = start[3] = end)
+        shape0: veci  # node counts of v_x, v_y, v_z (2D: shape2 a copy of shape1)
+        shape1: veci
+        shape2: veci
+        cells: veci
+        open_axis: int  # the free-surface axis (its upper wall's v_d nodes are unknowns), −1 for none
+
+    return Layout
+
+
+@functools.cache
+def layout_funcs(dim: int, scalar: type):
+    """Flat row ↔ (component, node) of a :class:`Layout`, and the probing colour of a node."""
+    veci = types(dim, scalar)[1]
+    Layout = layout_type(dim, scalar)
+
+    @wp.func
+    def shape_of(L: Layout, comp: int) -> veci:
+        if comp == 0:
+            return L.shape0
+        if comp == 1:
+            return L.shape1
+        return L.shape2
+
+    @wp.func
+    def decode(L: Layout, flat: int):
+        comp = int(0)
+        if flat >= L.start[1]:
+            comp = 1
+        if wp.static(dim == 3):
+            if flat >= L.start[2]:
+                comp = 2
+        s = shape_of(L, comp)
+        local = flat - L.start[comp]
+        m = veci()
+        for kk in range(wp.static(dim)):
+            k = wp.static(dim - 1) - kk
+            m[k] = local % s[k]
+            local = local // s[k]
+        return comp, m
+
+    @wp.func
+    def inside(L: Layout, comp: int, m: veci) -> bool:
+        s = shape_of(L, comp)
+        ok = True
+        for k in range(wp.static(dim)):
+            if m[k] < 0 or m[k] >= s[k]:
+                ok = False
+        return ok
+
+    @wp.func
+    def encode(L: Layout, comp: int, m: veci) -> int:
+        s = shape_of(L, comp)
+        flat = int(0)
+        for k in range(wp.static(dim)):
+            flat = flat * s[k] + m[k]
+        return L.start[comp] + flat
+
+    @wp.func
+    def colour(comp: int, m: veci) -> int:
+        c = comp
+        for k in range(wp.static(dim)):
+            c = c * 3 + m[k] % 3
+        return c
+
+    return shape_of, decode, inside, encode, colour
+
+
+def stencil_width(dim: int) -> int:
+    """Slots per fine row: the own component at 0, ±e_k, each other component j at 0, e_j, −e_d, e_j − e_d."""
+    return 1 + 2 * dim + 4 * (dim - 1)
+
+
+class FineKernels(NamedTuple):
+    pattern: wp.Kernel
+    colours: wp.Kernel
+    probe_vector: wp.Kernel
+    probe_scatter: wp.Kernel
+
+
+@functools.cache
+def fine_kernels(dim: int, scalar: type) -> FineKernels:
+    """The fine level's stencil pattern (:func:`stencil_width` slots a row) and its probing."""
+    veci = types(dim, scalar)[1]
+    Layout = layout_type(dim, scalar)
+    _, decode, inside, encode, colour = layout_funcs(dim, scalar)
+    unknown = transfer_funcs(dim, scalar).unknown
+    width = stencil_width(dim)
+
+    @wp.func
+    def put(L: Layout, comp: int, m: veci, cols: wp.array(dtype=wp.int32), s: int, n: int, r: int) -> int:
+        """Slot s of row r = the flat row of node m of v_comp, if inside the grid: the next free slot."""
+        if inside(L, comp, m):
+            cols[s * n + r] = encode(L, comp, m)
+            return s + 1
+        return s
+
+    @wp.kernel(module="unique", enable_backward=False)
+    def pattern(L: Layout, cols: wp.array(dtype=wp.int32)):
+        """Row r's candidate columns (ELL, slot 0 the diagonal, those inside the grid packed, −1 pads; a
+        Dirichlet row has its diagonal alone)."""
+        r = wp.tid()
+        n = L.start[3]
+        d, m = decode(L, r)
+        for s in range(width):
+            cols[s * n + r] = -1
+        cols[r] = r
+        if not unknown(m, d, L.cells, int(d == L.open_axis)):
+            return  # Dirichlet row: the diagonal alone
+        s = int(1)
+        for k in range(wp.static(dim)):
+            e = veci()
+            e[k] = 1
+            s = put(L, d, m - e, cols, s, n, r)
+            s = put(L, d, m + e, cols, s, n, r)
+        ed = veci()
+        for k in range(wp.static(dim)):
+            if k == d:
+                ed[k] = 1
+        for j in range(wp.static(dim)):
+            if j != d:
+                ej = veci()
+                ej[j] = 1
+                s = put(L, j, m, cols, s, n, r)
+                s = put(L, j, m + ej, cols, s, n, r)
+                s = put(L, j, m - ed, cols, s, n, r)
+                s = put(L, j, m + ej - ed, cols, s, n, r)
+
+    @wp.kernel(module="unique", enable_backward=False)
+    def colours(L: Layout, out: wp.array(dtype=wp.int32)):
+        """The probing colour of each row's node: comp · 3^dim + Σ_k (m_k mod 3) 3^(dim−1−k)."""
+        i = wp.tid()
+        d, m = decode(L, i)
+        out[i] = colour(d, m)
+
+    @wp.kernel(module="unique", enable_backward=False)
+    def probe_vector(colours: wp.array(dtype=wp.int32), c: int, e: wp.array(dtype=scalar)):
+        """e = the indicator of colour c."""
+        i = wp.tid()
+        e[i] = wp.where(colours[i] == c, scalar(1.0), scalar(0.0))
+
+    @wp.kernel(module="unique", enable_backward=False)
+    def probe_scatter(colours: wp.array(dtype=wp.int32), cols: wp.array(dtype=wp.int32), y: wp.array(dtype=scalar),
+                      c: int, vals: wp.array(dtype=scalar)):
+        """vals[at] = (A e_c)[r] where slot at's column has colour c (the only one of that colour in row r)."""
+        s, r = wp.tid()
+        at = s * y.shape[0] + r
+        col = cols[at]
+        if col >= 0:
+            if colours[col] == c:
+                vals[at] = y[r]
+
+    return FineKernels(pattern, colours, probe_vector, probe_scatter)
+
+
+class GalerkinKernels(NamedTuple):
+    product: wp.Kernel
+    count: wp.Kernel
+    fill: wp.Kernel
+
+
+@functools.cache
+def transfer_type(dim: int, scalar: type):
+    """The :class:`Transfer` struct: the coarse lattices (with the wall ghost rules) and the fine node origins."""
+    vec, veci, _, _, Lattice = types(dim, scalar)
+
+    @wp.struct
+    class Transfer:
+        lat0: Lattice  # coarse v_x lattice (the prolongation's)
+        lat1: Lattice
+        lat2: Lattice  # 2D: a copy of lat1
+        origin0: vec  # position of fine v_x node 0 [m]
+        origin1: vec
+        origin2: vec
+        h: vec  # fine spacing [m]
+        scale: scalar  # Π h_f / h_c: R = scale Pᵀ
+
+    return Transfer
+
+
+@functools.cache
+def galerkin_kernels(dim: int, scalar: type) -> GalerkinKernels:
+    """The triple product R A P (module doc): symbolic and numeric passes, row counts, column fill."""
+    vec, veci, _, _, Lattice = types(dim, scalar)
+    Layout = layout_type(dim, scalar)
+    Transfer = transfer_type(dim, scalar)
+    shape_of, decode, inside, encode, _ = layout_funcs(dim, scalar)
+    weights, corner, position, unknown = transfer_funcs(dim, scalar)
+    corners = 2**dim
+    window = 3  # fine nodes within 3 of the coarse node's nearest (P's support: under 2 fine spacings + a strip)
+    span = 2 * window + 1
+    sample_weights = axis_funcs(scalar)[0]
+    axis_weights = wp.types.matrix((dim, span), scalar)
+
+    @wp.func
+    def lattice_of(T: Transfer, comp: int) -> Lattice:
+        if comp == 0:
+            return T.lat0
+        if comp == 1:
+            return T.lat1
+        return T.lat2
+
+    @wp.func
+    def origin_of(T: Transfer, comp: int) -> vec:
+        if comp == 0:
+            return T.origin0
+        if comp == 1:
+            return T.origin1
+        return T.origin2
+
+    @wp.func
+    def column_weights(lat: Lattice, of: vec, h: vec, centre: veci, target: veci) -> axis_weights:
+        """P[f, target] = Π_k W[k, f_k − centre_k + window] (the weights are tensor products): the 1D
+        weight of each fine index of the window on the coarse node target (both of one component)."""
+        W = axis_weights()
+        for k in range(wp.static(dim)):
+            for t in range(span):
+                s = (of[k] + scalar(centre[k] - window + t) * h[k] - lat.origin[k]) * lat.inv_h[k]
+                a0, a1, b0, b1, _d0, _d1 = sample_weights(s, lat.n[k], lat.ghost[k, 0], lat.ghost[k, 1], lat.ghost[k, 2],
+                                                          lat.ghost[k, 3])
+                w = scalar(0.0)
+                if a0 == target[k]:
+                    w += b0
+                if a1 == target[k]:
+                    w += b1
+                W[k, t] = w
+        return W
+
+    @wp.func
+    def slot(comp: int, delta: veci, radius: int) -> int:
+        """Slot of the offset delta of component comp in a row's box, −1 outside it."""
+        w = 2 * radius + 1
+        s = comp
+        for k in range(wp.static(dim)):
+            if delta[k] < -radius or delta[k] > radius:
+                return -1
+            s = s * w + delta[k] + radius
+        return s
+
+    @wp.kernel(module="unique", enable_backward=False)
+    def product(T: Transfer, Lf: Layout, Lc: Layout, f_width: int, f_cols: wp.array(dtype=wp.int32),
+                f_vals: wp.array(dtype=scalar), radius: int, slots: int, numeric: int, table: wp.array(dtype=wp.int32),
+                c_width: int, c_vals: wp.array(dtype=scalar), overflow: wp.array(dtype=wp.int32)):
+        """Row I of R A_f P: ``numeric`` 0 flags its slots in ``table`` (1), else adds into c_vals at the
+        ELL positions the table holds (after :func:`fill`)."""
+        I = wp.tid()
+        n_f, n_c = Lf.start[3], Lc.start[3]
+        d, mI = decode(Lc, I)
+        base = I * slots
+        diagonal = slot(d, veci(), radius)
+        if numeric != 0:
+            for k in range(c_width):
+                c_vals[k * n_c + I] = scalar(0.0)
+        else:
+            table[base + diagonal] = 1  # always in the pattern: a Dirichlet row keeps 1 there
+        if not unknown(mI, d, Lc.cells, int(d == Lc.open_axis)):
+            if numeric != 0:
+                c_vals[table[base + diagonal]] = scalar(1.0)  # any positive value: b = 0 on it, P never reads it
+            return
+        lat = lattice_of(T, d)
+        of = origin_of(T, d)
+        centre = veci()
+        for k in range(wp.static(dim)):
+            X = lat.origin[k] + scalar(mI[k]) / lat.inv_h[k]
+            centre[k] = int(wp.round((X - of[k]) / T.h[k]))
+        W = column_weights(lat, of, T.h, centre, mI)
+        total = 1
+        for k in range(wp.static(dim)):
+            total *= span
+        for q in range(total):
+            f = veci()
+            wf = scalar(1.0)
+            rest = q
+            for k in range(wp.static(dim)):
+                t = rest % span
+                f[k] = centre[k] - window + t
+                wf *= W[k, t]
+                rest = rest // span
+            if wf == scalar(0.0):
+                continue
+            if not inside(Lf, d, f):
+                continue
+            if not unknown(f, d, Lf.cells, int(d == Lf.open_axis)):
+                continue
+            row = encode(Lf, d, f)
+            for e in range(f_width):
+                g = f_cols[e * n_f + row]
+                if g < 0:
+                    break  # the pads
+                a = f_vals[e * n_f + row]
+                if numeric != 0 and a == scalar(0.0):
+                    continue
+                j, mg = decode(Lf, g)
+                if not unknown(mg, j, Lf.cells, int(j == Lf.open_axis)):
+                    continue
+                i0, i1, w0, w1 = weights(lattice_of(T, j), position(mg, origin_of(T, j), T.h))
+                for c in range(wp.static(corners)):
+                    idx, w = corner(i0, i1, w0, w1, c)
+                    if w == scalar(0.0) or not unknown(idx, j, Lc.cells, int(j == Lc.open_axis)):
+                        continue
+                    s = slot(j, idx - mI, radius)
+                    if s < 0:
+                        wp.atomic_add(overflow, 0, 1)
+                        continue
+                    if numeric == 0:
+                        table[base + s] = 1
+                    else:
+                        p = table[base + s]
+                        c_vals[p] = c_vals[p] + T.scale * wf * a * w
+
+    @wp.kernel(module="unique", enable_backward=False)
+    def count(table: wp.array(dtype=wp.int32), slots: int, counts: wp.array(dtype=wp.int32)):
+        I = wp.tid()
+        n = int(0)
+        for s in range(slots):
+            if table[I * slots + s] != 0:
+                n += 1
+        counts[I] = n
+
+    @wp.kernel(module="unique", enable_backward=False)
+    def fill(Lc: Layout, radius: int, slots: int, table: wp.array(dtype=wp.int32), c_width: int,
+             c_cols: wp.array(dtype=wp.int32)):
+        """Row I's columns in slot order (ascending: components, then the box in C order; −1 pads to
+        ``c_width``), and the table turned from flags into ELL positions (−1: not in the pattern)."""
+        I = wp.tid()
+        n_c = Lc.start[3]
+        d, mI = decode(Lc, I)
+        w = 2 * radius + 1
+        per = int(1)
+        for k in range(wp.static(dim)):
+            per *= w
+        k_out = int(0)
+        for s in range(slots):
+            at = I * slots + s
+            if table[at] == 0:
+                table[at] = -1
+                continue
+            j = s // per
+            rest = s - j * per
+            m = veci()
+            for kk in range(wp.static(dim)):
+                k = wp.static(dim - 1) - kk
+                m[k] = mI[k] + rest % w - radius
+                rest = rest // w
+            p = k_out * n_c + I
+            c_cols[p] = encode(Lc, j, m)
+            table[at] = p
+            k_out += 1
+        for k in range(k_out, c_width):
+            c_cols[k * n_c + I] = -1
+
+    return GalerkinKernels(product, count, fill)
+
+
+class SparseKernels(NamedTuple):
+    apply: wp.Kernel
+    diagonal_inverse: wp.Kernel
+
+
+@functools.cache
+def sparse_kernels(scalar: type) -> SparseKernels:
+    """ELL products and diagonals (module doc; columns −1: empty slots)."""
+    array = wp.array(dtype=scalar)
+    index = wp.array(dtype=wp.int32)
+
+    @wp.kernel(module="unique", enable_backward=False)
+    def apply(width: int, cols: index, vals: array, x: array, alpha: scalar, y: array, beta: scalar, out: array):
+        """out = α A x + β y (y read only where β ≠ 0; out may be y); a row's pads are its last slots."""
+        i = wp.tid()
+        n = out.shape[0]
+        s = scalar(0.0)
+        for k in range(width):
+            c = cols[k * n + i]
+            if c < 0:
+                break
+            s += vals[k * n + i] * x[c]
+        v = alpha * s
+        if beta != scalar(0.0):
+            v += beta * y[i]
+        out[i] = v
+
+    @wp.kernel(module="unique", enable_backward=False)
+    def diagonal_inverse(width: int, cols: index, vals: array, out: array):
+        """out = 1 / A_ii (0 where A_ii = 0)."""
+        i = wp.tid()
+        n = out.shape[0]
+        a = scalar(0.0)
+        for k in range(width):
+            if cols[k * n + i] == i:
+                a = vals[k * n + i]
+        out[i] = wp.where(a != scalar(0.0), scalar(1.0) / a, scalar(0.0))
+
+    return SparseKernels(apply, diagonal_inverse)

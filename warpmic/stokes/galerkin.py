@@ -1,0 +1,219 @@
+"""Galerkin coarse levels for the velocity V-cycle (``MultigridPreconditioner(coarse="galerkin")``; issue 16).
+
+Instead of rediscretising the velocity block on each coarse grid with averaged viscosities
+(:func:`~warpmic.stokes.multigrid.coarsen_viscosity`), each coarse operator is the Galerkin product
+
+    A_{l+1} = R_l A_l P_l,   R_l = (Π_k h_l,k / h_{l+1},k) P_lᵀ,
+
+P_l the V-cycle's own prolongation (:func:`~warpmic._kernels.multigrid_kernels.transfer_kernels`), so
+the coarse-grid correction P A_c⁻¹ R is the A-orthogonal projection onto the coarse space whatever
+the viscosity field: the interface operator of a stiff body is what the coarse levels see (the
+pTatin3D / LaMEM choice for large viscosity jumps). The finest level stays matrix-free for the
+smoother and the residuals; its matrix (for the first product only) is read off the matrix-free
+operator by probing with 3^dim colours per component (:func:`~warpmic._kernels.galerkin_kernels.fine_kernels`:
+81 operator applications in 3D, FSSA and free-surface rows included as they are). Every product,
+pattern and matrix lives on the device (:mod:`warpmic._kernels.galerkin_kernels`); the patterns are
+built once per hierarchy, the values at each refresh. Coarse matrices hold ~130-170 entries a row
+in 3D (against 13-15 for the stencil), so a coarse sweep costs several times a rediscretised one.
+"""
+
+from __future__ import annotations
+
+import numpy as np
+import scipy.sparse as sp
+import warp as wp
+
+from .._kernels import galerkin_kernels as GK
+from .._kernels.lattice import types
+
+__all__ = ["SparseMatrix", "GalerkinHierarchy", "transfer_matrix"]
+
+_COMPONENTS = ("vx", "vy", "vz")
+
+
+class SparseMatrix:
+    """A sparse matrix on the device over the flat velocity rows, ELL layout: ``width`` slots a row,
+    slot k of row i at k · rows + i of ``columns`` (int32, −1 an empty slot) and ``values`` (the
+    grid's scalar)."""
+
+    def __init__(self, rows: int, width: int, columns: wp.array, values: wp.array) -> None:
+        self.rows, self.width, self.columns, self.values = int(rows), int(width), columns, values
+
+    def apply(self, x: wp.array, out: wp.array, *, alpha: float = 1.0, y: wp.array | None = None, beta: float = 0.0) -> None:
+        """out = α A x + β y (device only: capturable)."""
+        from . import _tape as tape
+
+        sc = self.values.dtype
+        tape.launch(GK.sparse_kernels(sc).apply, dim=self.rows, device=self.values.device,
+                    inputs=[self.width, self.columns, self.values, x, sc(alpha), out if y is None else y,
+                            sc(beta if y is not None else 0.0), out])
+
+    def diagonal_inverse(self, out: wp.array) -> None:
+        """out = 1 / diag(A)."""
+        wp.launch(GK.sparse_kernels(self.values.dtype).diagonal_inverse, dim=self.rows, device=self.values.device,
+                  inputs=[self.width, self.columns, self.values, out])
+
+    def scipy(self) -> sp.csr_matrix:
+        """A host copy (float64; empty slots dropped)."""
+        cols = self.columns.numpy().astype(np.int64)
+        vals = self.values.numpy().astype(np.float64)
+        rows = np.tile(np.arange(self.rows), self.width)
+        keep = cols >= 0
+        return sp.csr_matrix((vals[keep], (rows[keep], cols[keep])), shape=(self.rows, self.rows))
+
+
+def _layout(system):
+    """The kernels' :class:`Layout` of a level's velocity rows."""
+    dim, grid = system.dim, system.grid
+    L = GK.layout_type(dim, grid.scalar)()
+    veci = types(dim, grid.scalar)[1]
+    start = [int(v) for v in system.offsets[: dim + 1]]
+    start += [start[-1]] * (4 - len(start))
+    L.start = wp.vec4i(*start)
+    shapes = [veci(*system.shapes[d]) for d in range(dim)]
+    L.shape0, L.shape1 = shapes[0], shapes[1]
+    L.shape2 = shapes[2] if dim == 3 else shapes[1]
+    L.cells = veci(*grid.cells)
+    L.open_axis = int(system.open_axis)
+    return L
+
+
+def _transfer(fine, coarse):
+    """The kernels' :class:`Transfer` from the fine level to the coarse one (the V-cycle's lattices)."""
+    fg, cg = fine.system.grid, coarse.system.grid
+    dim = fg.dim
+    T = GK.transfer_type(dim, fg.scalar)()
+    lats = [coarse.lattices[d] for d in range(dim)]
+    origins = [fg.vec(*(o + f * h for o, f, h in zip(fg.origin, fg.offset(at), fg.spacing))) for at in _COMPONENTS[:dim]]
+    T.lat0, T.lat1 = lats[0], lats[1]
+    T.lat2 = lats[2] if dim == 3 else lats[1]
+    T.origin0, T.origin1 = origins[0], origins[1]
+    T.origin2 = origins[2] if dim == 3 else origins[1]
+    T.h = fg.vec(*fg.spacing)
+    T.scale = fg.scalar(float(np.prod([a / b for a, b in zip(fg.spacing, cg.spacing)])))
+    return T
+
+
+def fine_matrix(level) -> SparseMatrix:
+    """The fine level's velocity block with its stencil pattern (values zero until :func:`probe`)."""
+    system = level.system
+    dim, dev, sc = system.dim, system.grid.device, system.grid.scalar
+    n = system.velocity_size
+    width = GK.stencil_width(dim)
+    cols = wp.empty(n * width, dtype=wp.int32, device=dev)
+    wp.launch(GK.fine_kernels(dim, sc).pattern, dim=n, inputs=[_layout(system), cols], device=dev)
+    return SparseMatrix(n, width, cols, wp.zeros(n * width, dtype=sc, device=dev))
+
+
+def probe(level, matrix: SparseMatrix, colours: wp.array) -> None:
+    """matrix.values = the entries of the level's matrix-free velocity block at its pattern: one
+    application per colour (3^dim per component; ``colours``: each row's), each entry read where its
+    column has the colour."""
+    system = level.system
+    dim, dev, sc = system.dim, system.grid.device, system.grid.scalar
+    kernels = GK.fine_kernels(dim, sc)
+    n = system.velocity_size
+    e, y = wp.empty(n, dtype=sc, device=dev), wp.zeros(n, dtype=sc, device=dev)  # y: β = 0 still reads it
+    for c in range(dim * 3**dim):
+        wp.launch(kernels.probe_vector, dim=n, inputs=[colours, c, e], device=dev)
+        level.system._launch(e, 0.0, -1.0, None, 0.0, y, velocity_only=True)  # y = A e (the V-cycle's apply_A)
+        wp.launch(kernels.probe_scatter, dim=(matrix.width, n), inputs=[colours, matrix.columns, y, c, matrix.values],
+                  device=dev)
+
+
+class GalerkinHierarchy:
+    """The coarse matrices of a list of :class:`~warpmic.stokes.multigrid._Level`: patterns at
+    construction, values by :meth:`update` (after the fine viscosity changed)."""
+
+    def __init__(self, levels: list) -> None:
+        self.levels = levels
+        top = levels[0]
+        dim, sc, dev = top.system.dim, top.system.grid.scalar, top.system.grid.device
+        self.fine = fine_matrix(top)
+        self.colours = wp.empty(top.system.velocity_size, dtype=wp.int32, device=dev)
+        wp.launch(GK.fine_kernels(dim, sc).colours, dim=self.colours.shape[0], inputs=[_layout(top.system), self.colours],
+                  device=dev)
+        self.matrices = [self.fine]
+        self.products = []
+        kernels = GK.galerkin_kernels(dim, sc)
+        for fine, coarse in zip(levels[:-1], levels[1:]):
+            A = self.matrices[-1]
+            T, Lf, Lc = _transfer(fine, coarse), _layout(fine.system), _layout(coarse.system)
+            n = coarse.system.velocity_size
+            radius = 2 if A is self.fine else 3  # the reach of R A P (module doc of galerkin_kernels), grown on overflow
+            overflow = wp.zeros(1, dtype=wp.int32, device=dev)
+            while True:
+                slots = dim * (2 * radius + 1) ** dim
+                table = wp.zeros(n * slots, dtype=wp.int32, device=dev)
+                overflow.zero_()
+                wp.launch(kernels.product, dim=n, device=dev,
+                          inputs=[T, Lf, Lc, A.width, A.columns, A.values, radius, slots, 0, table,
+                                  0, wp.zeros(1, dtype=sc, device=dev), overflow])
+                if int(overflow.numpy()[0]) == 0:
+                    break
+                radius += 1
+            counts = wp.empty(n, dtype=wp.int32, device=dev)
+            wp.launch(kernels.count, dim=n, inputs=[table, slots, counts], device=dev)
+            width = int(counts.numpy().max())  # once per hierarchy
+            cols = wp.empty(n * width, dtype=wp.int32, device=dev)
+            wp.launch(kernels.fill, dim=n, inputs=[Lc, radius, slots, table, width, cols], device=dev)
+            self.matrices.append(SparseMatrix(n, width, cols, wp.zeros(n * width, dtype=sc, device=dev)))
+            self.products.append(dict(T=T, Lf=Lf, Lc=Lc, radius=radius, slots=slots, table=table, overflow=overflow))
+
+    def update(self) -> None:
+        """Every matrix from the fine level's current operator: probe it, then R A P level by level."""
+        top = self.levels[0]
+        dim, sc, dev = top.system.dim, top.system.grid.scalar, top.system.grid.device
+        probe(top, self.fine, self.colours)
+        kernels = GK.galerkin_kernels(dim, sc)
+        for A, C, pr, coarse in zip(self.matrices[:-1], self.matrices[1:], self.products, self.levels[1:]):
+            wp.launch(kernels.product, dim=C.rows, device=dev,
+                      inputs=[pr["T"], pr["Lf"], pr["Lc"], A.width, A.columns, A.values, pr["radius"], pr["slots"], 1,
+                              pr["table"], C.width, C.values, pr["overflow"]])
+
+    @property
+    def entries_per_row(self) -> list[float]:
+        """Entries per row of each level's matrix (the finest: its stencil slots), without the ELL pads."""
+        return [float((m.columns.numpy() >= 0).sum()) / m.rows for m in self.matrices]
+
+
+def transfer_matrix(fine, coarse) -> sp.csr_matrix:
+    """P of the V-cycle between two levels as a scipy matrix, written independently of the kernels
+    from the lattice weights (:mod:`warpmic._kernels.lattice`): per component the Kronecker product
+    of the 1D weights along each axis (the coarse lattice's ghost rules in the wall strips), the
+    Dirichlet rows and columns along the component's own axis dropped. The reference of the tests."""
+    fs, cs = fine.system, coarse.system
+    fg, cg = fs.grid, cs.grid
+    blocks = []
+    for d in range(fg.dim):
+        at = _COMPONENTS[d]
+        ghost = np.array(coarse.lattices[d].ghost, dtype=np.float64).reshape(fg.dim, 4)
+        factors = []
+        for k in range(fg.dim):
+            nf, nc = fg.shape(at)[k], cg.shape(at)[k]
+            x = fg.origin[k] + (np.arange(nf) + fg.offset(at)[k]) * fg.spacing[k]
+            s = (x - (cg.origin[k] + cg.offset(at)[k] * cg.spacing[k])) / cg.spacing[k]
+            a_lo, b_lo, a_hi, b_hi = ghost[k]
+            i0 = np.clip(np.floor(s).astype(int), 0, nc - 2)
+            f = s - i0
+            w0, w1 = 1.0 - f, f.copy()
+            lo, hi = s < 0.0, s > nc - 1
+            w0[lo], w1[lo] = 1.0 + s[lo] - s[lo] * a_lo, -s[lo] * b_lo
+            t = s[hi] - (nc - 1)
+            w0[hi], w1[hi] = t * b_hi, 1.0 - t + t * a_hi
+            M = sp.coo_matrix((np.concatenate([w0, w1]), (np.tile(np.arange(nf), 2), np.concatenate([i0, i0 + 1]))),
+                              shape=(nf, nc)).tocsr()
+            if k == d:  # the wall nodes of the own axis are Dirichlet (a free surface's upper ones are unknowns)
+                keep_f, keep_c = np.ones(nf), np.ones(nc)
+                keep_f[0] = keep_c[0] = 0.0
+                if d != fs.open_axis:
+                    keep_f[-1] = keep_c[-1] = 0.0
+                M = sp.diags(keep_f) @ M @ sp.diags(keep_c)
+            factors.append(M)
+        block = factors[0]
+        for M in factors[1:]:
+            block = sp.kron(block, M)
+        blocks.append(block)
+    P = sp.block_diag(blocks).tocsr()
+    P.eliminate_zeros()
+    return P
