@@ -62,10 +62,10 @@ sys.path.insert(0, str(ROOT))
 sys.path.insert(0, str(ROOT / "benchmarks"))
 
 import warpmic as wm  # noqa: E402
-from warpmic._kernels import multigrid_kernels as MK  # noqa: E402
 from warpmic.stokes.assembly import assemble, velocity_block  # noqa: E402
 from warpmic.stokes.krylov import givens  # noqa: E402
-from warpmic.stokes.multigrid import MultigridPreconditioner, rigid_body_modes, stiff_edge_sets  # noqa: E402
+from warpmic.stokes.galerkin import transfer_matrix  # noqa: E402
+from warpmic.stokes.multigrid import MultigridPreconditioner, rigid_body_modes, stiff_edge_sets, transfer  # noqa: E402
 from warpmic.stokes.system import StokesSystem  # noqa: E402
 from _common import metadata, write_json, write_table  # noqa: E402
 from sphere_reference import CENTRE, R, sphere_fields  # noqa: E402
@@ -225,49 +225,6 @@ class Problem:
         return apply
 
 
-def transfer_matrix(fine, coarse) -> sp.csr_matrix:
-    """P (fine velocity rows × coarse ones) of :func:`~warpmic._kernels.multigrid_kernels.transfer_kernels`'
-    prolongation between two levels of :class:`MultigridPreconditioner` (its restriction is
-    (h_f/h_c)^dim Pᵀ): per component the Kronecker product of the 1D lattice weights along each axis
-    (the ghost rules of the coarse lattice in the wall strips), Dirichlet rows and columns along the
-    component's own axis dropped. Checked against the kernel in :func:`check_transfer`."""
-    fs, cs = fine.system, coarse.system
-    fg, cg = fs.grid, cs.grid
-    blocks = []
-    for d in range(fg.dim):
-        at = ("vx", "vy", "vz")[d]
-        ghost = np.array(coarse.lattices[d].ghost, dtype=np.float64).reshape(fg.dim, 4)
-        factors = []
-        for k in range(fg.dim):
-            nf, nc = fg.shape(at)[k], cg.shape(at)[k]
-            x = fg.origin[k] + (np.arange(nf) + fg.offset(at)[k]) * fg.spacing[k]
-            s = (x - (cg.origin[k] + cg.offset(at)[k] * cg.spacing[k])) / cg.spacing[k]
-            a_lo, b_lo, a_hi, b_hi = ghost[k]
-            i0 = np.clip(np.floor(s).astype(int), 0, nc - 2)
-            f = s - i0
-            w0, w1 = 1.0 - f, f.copy()
-            lo, hi = s < 0.0, s > nc - 1
-            w0[lo], w1[lo] = 1.0 + s[lo] - s[lo] * a_lo, -s[lo] * b_lo
-            t = s[hi] - (nc - 1)
-            w0[hi], w1[hi] = t * b_hi, 1.0 - t + t * a_hi
-            M = sp.coo_matrix((np.concatenate([w0, w1]), (np.tile(np.arange(nf), 2), np.concatenate([i0, i0 + 1]))),
-                              shape=(nf, nc)).tocsr()
-            if k == d:  # the wall nodes of the own axis are Dirichlet (a free surface's are unknowns)
-                keep_f, keep_c = np.ones(nf), np.ones(nc)
-                keep_f[0] = keep_c[0] = 0.0
-                if d != fs.open_axis:
-                    keep_f[-1] = keep_c[-1] = 0.0
-                M = sp.diags(keep_f) @ M @ sp.diags(keep_c)
-            factors.append(M)
-        block = factors[0]
-        for M in factors[1:]:
-            block = sp.kron(block, M)
-        blocks.append(block)
-    P = sp.block_diag(blocks).tocsr()
-    P.eliminate_zeros()
-    return P
-
-
 def check_transfer(mg: MultigridPreconditioner, P: list, *, seed: int = 0) -> float:
     """max |P x − prolong(x)| / max |prolong(x)| over the levels (x random): the kernel against the matrix."""
     rng = np.random.default_rng(seed)
@@ -277,16 +234,7 @@ def check_transfer(mg: MultigridPreconditioner, P: list, *, seed: int = 0) -> fl
         x = rng.standard_normal(coarse.system.velocity_size)
         coarse.x.assign(x)
         fine.x.zero_()
-        fine.b.zero_()
-        grid, sc = fine.system.grid, fine.system.grid.scalar
-        prolong, _ = MK.transfer_kernels(grid.dim, sc)
-        cx, fx = coarse.system._velocity_views(coarse.x), fine.system._velocity_views(fine.x)
-        for d in range(grid.dim):
-            at = ("vx", "vy", "vz")[d]
-            origin = grid.vec(*(o + f * h for o, f, h in zip(grid.origin, grid.offset(at), grid.spacing)))
-            wp.launch(prolong, dim=fine.system.shapes[d], device=grid.device,
-                      inputs=[cx[d], coarse.lattices[d], coarse.system.cells_v, fx[d], origin, grid.vec(*grid.spacing),
-                              d, fine.system.cells_v, int(d == fine.system.open_axis)])
+        transfer(fine, coarse, restrict=False)
         y = fine.x.numpy().astype(np.float64)
         worst = max(worst, float(np.abs(M @ x - y).max() / np.abs(y).max()))
     return worst

@@ -13,13 +13,11 @@ from pathlib import Path
 
 import numpy as np
 import pytest
-import warp as wp
 
 import warpmic as wm
-from warpmic._kernels import multigrid_kernels as MK
 from warpmic.stokes import galerkin as G
 from warpmic.stokes.assembly import assemble, velocity_block
-from warpmic.stokes.multigrid import MultigridPreconditioner
+from warpmic.stokes.multigrid import MultigridPreconditioner, transfer
 from warpmic.stokes.system import StokesSystem, viscosity_locations
 
 # odd and even counts (uneven coarsening), the three wall kinds (ghost signs, a free surface's open rows)
@@ -46,15 +44,7 @@ def _prolong(fine, coarse, x: np.ndarray) -> np.ndarray:
     """The V-cycle's prolongation kernel on x (zero fine start)."""
     coarse.x.assign(x.astype(coarse.x.numpy().dtype))
     fine.x.zero_()
-    grid = fine.system.grid
-    prolong, _ = MK.transfer_kernels(grid.dim, grid.scalar)
-    cx, fx = coarse.system._velocity_views(coarse.x), fine.system._velocity_views(fine.x)
-    for d in range(grid.dim):
-        at = ("vx", "vy", "vz")[d]
-        origin = grid.vec(*(o + f * h for o, f, h in zip(grid.origin, grid.offset(at), grid.spacing)))
-        wp.launch(prolong, dim=fine.system.shapes[d], device=grid.device,
-                  inputs=[cx[d], coarse.lattices[d], coarse.system.cells_v, fx[d], origin, grid.vec(*grid.spacing), d,
-                          fine.system.cells_v, int(d == fine.system.open_axis)])
+    transfer(fine, coarse, restrict=False)
     return fine.x.numpy().astype(np.float64)
 
 

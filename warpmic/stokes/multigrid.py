@@ -249,6 +249,33 @@ class _Level:
         self.system._launch(x, 0.0, -alpha, y, beta, out, velocity_only=True)
 
 
+def transfer(fine: _Level, coarse: _Level, *, restrict: bool) -> None:
+    """``restrict``: coarse.b += R fine.r, R = (Π h_f/h_c) Pᵀ; else fine.x += P coarse.x, P the
+    multilinear prolongation (:func:`~warpmic._kernels.multigrid_kernels.transfer_kernels`; device only: capturable)."""
+    grid, sc = fine.system.grid, fine.system.grid.scalar
+    prolong, restriction = MK.transfer_kernels(grid.dim, sc)
+    h = grid.vec(*grid.spacing)
+    if restrict:
+        fine_r = fine.system._velocity_views(fine.r)
+        coarse_b = coarse.system._velocity_views(coarse.b)
+        scale = float(np.prod([hf / hc for hf, hc in zip(grid.spacing, coarse.system.grid.spacing)]))
+    else:
+        fine_x = fine.system._velocity_views(fine.x)
+        coarse_x = coarse.system._velocity_views(coarse.x)
+    for d in range(grid.dim):
+        at = _COMPONENTS[d]
+        origin = grid.vec(*(o + f * hd for o, f, hd in zip(grid.origin, grid.offset(at), grid.spacing)))
+        open_hi = int(d == fine.system.open_axis)
+        if restrict:
+            tape.launch(restriction, dim=fine.system.shapes[d], device=grid.device,
+                        inputs=[fine_r[d], origin, h, d, fine.system.cells_v, sc(scale), coarse.lattices[d],
+                                coarse.system.cells_v, coarse_b[d], open_hi])
+        else:
+            tape.launch(prolong, dim=fine.system.shapes[d], device=grid.device,
+                        inputs=[coarse_x[d], coarse.lattices[d], coarse.system.cells_v, fine_x[d], origin, h, d,
+                                fine.system.cells_v, open_hi])
+
+
 def dense_inverse(A: np.ndarray) -> np.ndarray:
     """A⁻¹ of the coarsest velocity block: by Cholesky (LAPACK potrf + potri, about half the work of
     an LU inverse; 544 unknowns, one thread: 0.03 s against 0.07 s) where A is symmetric positive
@@ -996,31 +1023,11 @@ class MultigridPreconditioner:
         level.apply_A(level.x, level.r, alpha=-1.0, y=level.b, beta=1.0)
         coarse = self.levels[index + 1]
         tape.run(coarse.b.zero_)
-        dim = grid.dim
-        prolong, restrict = MK.transfer_kernels(dim, sc)
-        fine_r = level.system._velocity_views(level.r)
-        fine_x = level.system._velocity_views(level.x)
-        coarse_b = coarse.system._velocity_views(coarse.b)
-        coarse_x = coarse.system._velocity_views(coarse.x)
-        cgrid = coarse.system.grid
-        scale = float(np.prod([hf / hc for hf, hc in zip(grid.spacing, cgrid.spacing)]))
-        for d in range(dim):
-            at = _COMPONENTS[d]
-            origin = grid.vec(*(o + f * h for o, f, h in zip(grid.origin, grid.offset(at), grid.spacing)))
-            h = grid.vec(*grid.spacing)
-            tape.launch(restrict, dim=level.system.shapes[d], device=grid.device,
-                      inputs=[fine_r[d], origin, h, d, level.system.cells_v, sc(scale), coarse.lattices[d], coarse.system.cells_v, coarse_b[d],
-                              int(d == level.system.open_axis)])
+        transfer(level, coarse, restrict=True)
         self._vcycle(index + 1)
         for _ in range(self.cycle_index - 1):  # W-cycle: more coarse cycles from the current correction
             self._vcycle(index + 1, zero_start=False)
-        for d in range(dim):
-            at = _COMPONENTS[d]
-            origin = grid.vec(*(o + f * h for o, f, h in zip(grid.origin, grid.offset(at), grid.spacing)))
-            h = grid.vec(*grid.spacing)
-            tape.launch(prolong, dim=level.system.shapes[d], device=grid.device,
-                      inputs=[coarse_x[d], coarse.lattices[d], coarse.system.cells_v, fine_x[d], origin, h, d, level.system.cells_v,
-                              int(d == level.system.open_axis)])
+        transfer(level, coarse, restrict=False)
         self._smooth(level, steps, False)
 
     def _apply_fixed(self) -> None:
