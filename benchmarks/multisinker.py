@@ -199,6 +199,12 @@ def sphere_rows(args) -> list[dict]:
                         rows.append(row)
                         _print(row)
                         continue
+                    except RuntimeError as error:  # e.g. a device allocation that does not fit (256³): the row says so
+                        row = dict(base, converged=False, iterations=-1, seconds=float("nan"), residual=float("nan"),
+                                   stop=f"error: {str(error)[:80]}")
+                        rows.append(row)
+                        _print(row)
+                        continue
                 history = np.array(sol.residuals)
                 reach = {f"it_{t:.0e}": int(np.argmax(history <= t)) if np.any(history <= t) else -1 for t in (1e-4, 1e-6)}
                 row = dict(base, converged=True, iterations=sol.iterations, seconds=sol.seconds, residual=sol.residual,

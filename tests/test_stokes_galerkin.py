@@ -126,15 +126,17 @@ def test_galerkin_sphere_converges_in_fewer_iterations(device):
 def test_galerkin_with_fused_sweeps_and_device_coefficients_is_the_same_cycle(device):
     """The fused sweeps and the device-side Chebyshev coefficients (use_cuda_graph="solve") are the
     stencil's: on Galerkin levels the matrix is applied instead (a level that kept the stencil would
-    change the iterates), so the iterations match the plain Galerkin cycle."""
+    change the iterates), so the iterations match the plain Galerkin cycle (measured 21, CPU); the
+    float32 cycle of precision="mixed" builds its own Galerkin levels (measured 22)."""
     grid = wm.Grid((12, 10, 8), (1.0,) * 3, device=device)
     eta = lambda *x: 1.0 + 1e4 * ((x[0] - 0.5) ** 2 + (x[1] - 0.5) ** 2 + (x[2] - 0.5) ** 2 < 0.06)  # noqa: E731
     counts = []
-    for options in (dict(), dict(fused=True), dict(use_cuda_graph="solve", check_every=4)):
+    for options in (dict(), dict(fused=True), dict(use_cuda_graph="solve", check_every=4), dict(precision="mixed")):
         sol = wm.solve_stokes(grid, viscosity=eta, density=lambda *x: x[-1], rtol=1e-8, coarse="galerkin",
                               coarsest_size=100, **options)
+        assert sol.residual <= 1e-8
         counts.append(sol.iterations)
-    assert counts[1] == counts[0] and abs(counts[2] - counts[0]) <= 1, counts
+    assert counts[1] == counts[0] and abs(counts[2] - counts[0]) <= 1 and abs(counts[3] - counts[0]) <= 2, counts
 
 
 def test_bad_coarse_option_raises(device):

@@ -69,6 +69,19 @@ iterates where there are no such pairs. On by default since session 8 (``edge_bl
 The growth without the pairs (23 at 32³ against 36 at 128³ on the GPU, where the staircase has
 none) is not theirs, so the bound is still not met.
 
+Galerkin coarse levels (option ``coarse="galerkin"``, session 9; :mod:`.galerkin`): every coarse
+velocity operator is A_{l+1} = R A_l P with this cycle's own transfers (R = (Π h_f/h_c) Pᵀ) instead
+of the rediscretisation with tent-averaged viscosities, the fine level staying matrix-free (its
+matrix, for the first product, probed from the operator). Same smoother, Chebyshev bounds (power
+iterations on D⁻¹A_c, D the diagonal of A_c), coarsest dense inverse, deflation and stiff-edge
+blocks (those two live on the fine level); the fused sweeps apply to the fine level only. Measured
+(staircase sphere at 1e6, rtol 1e-8, CPU): 16³ / 24³ / 32³ / 64³ 16 / 17 / 19 / 24 iterations
+against 18 / 18 / 23 / 30 rediscretised (smoothed sphere 32³ 24 → 19; multi-sinkers at 1e6, 8 bodies:
+2D 64² 27 → 24, 3D 16³ 30 → 28): fewer iterations, the growth from 32³ to 64³ is +5 against +7,
+still above the issue's 2 per doubling; a coarse matrix holds 115-170 entries a row (3D), so each
+cycle costs about twice the rediscretised one on the CPU and the option is not the default
+(benchmarks/results/README.md, "Session 9, Stokes").
+
 Schur options (``schur``, session 7): ``"lumped"`` (default) is the diagonal above; ``"wbfbt"`` and
 ``"lsc"`` are the BFBT approximation (Elman et al. 2006; Rudi, Stadler & Ghattas 2017)
 
@@ -482,7 +495,9 @@ class MultigridPreconditioner:
     """V-cycle on the velocity block plus the Schur-complement pressure scaling (module doc).
 
     ``reuse_tolerance``: the relative viscosity change up to which ``refresh(reuse=True)`` keeps the
-    coarsest inverse and the deflation (:meth:`refresh`)."""
+    coarsest inverse and the deflation (:meth:`refresh`). ``coarse``: the coarse velocity operators,
+    ``"rediscretised"`` (default: each level's stencil with the coarsened viscosities) or
+    ``"galerkin"`` (R A P of the level above, :mod:`.galerkin`; module doc)."""
 
     schur = "lumped"  # class defaults, for subclasses that build their levels without this __init__
     schur_cycles = 4  # (the distributed preconditioner of warpmic.parallel)
