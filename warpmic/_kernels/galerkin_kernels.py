@@ -194,9 +194,12 @@ def fine_kernels(dim: int, scalar: type) -> FineKernels:
 
 
 class GalerkinKernels(NamedTuple):
-    product: wp.Kernel
+    product: wp.Kernel  # the symbolic pass
     count: wp.Kernel
     fill: wp.Kernel
+    restriction_rows: wp.Kernel
+    prolongation_keys: wp.Kernel
+    numeric: wp.Kernel
 
 
 @functools.cache
@@ -279,23 +282,16 @@ def galerkin_kernels(dim: int, scalar: type) -> GalerkinKernels:
 
     @wp.kernel(module="unique", enable_backward=False)
     def product(T: Transfer, Lf: Layout, Lc: Layout, f_width: int, f_cols: wp.array(dtype=wp.int32),
-                f_vals: wp.array(dtype=scalar), radius: int, slots: int, numeric: int, table: wp.array(dtype=wp.int32),
-                c_width: int, c_vals: wp.array(dtype=scalar), overflow: wp.array(dtype=wp.int32)):
-        """Row I of R A_f P: ``numeric`` 0 flags its slots in ``table`` (1), else adds into c_vals at the
-        ELL positions the table holds (after :func:`fill`)."""
+                radius: int, slots: int, table: wp.array(dtype=wp.int32), overflow: wp.array(dtype=wp.int32)):
+        """The symbolic pass over row I of R A_f P: flags its slots in ``table`` (1), counts columns
+        outside the box in ``overflow``. Walks P's column I through the window (:func:`column_weights`)
+        and P's rows from the transfer functions, so the pattern is the kernels' P's."""
         I = wp.tid()
-        n_f, n_c = Lf.start[3], Lc.start[3]
+        n_f = Lf.start[3]
         d, mI = decode(Lc, I)
         base = I * slots
-        diagonal = slot(d, veci(), radius)
-        if numeric != 0:
-            for k in range(c_width):
-                c_vals[k * n_c + I] = scalar(0.0)
-        else:
-            table[base + diagonal] = 1  # always in the pattern: a Dirichlet row keeps 1 there
+        table[base + slot(d, veci(), radius)] = 1  # always in the pattern: a Dirichlet row keeps 1 there
         if not unknown(mI, d, Lc.cells, int(d == Lc.open_axis)):
-            if numeric != 0:
-                c_vals[table[base + diagonal]] = scalar(1.0)  # any positive value: b = 0 on it, P never reads it
             return
         lat = lattice_of(T, d)
         of = origin_of(T, d)
@@ -327,9 +323,6 @@ def galerkin_kernels(dim: int, scalar: type) -> GalerkinKernels:
                 g = f_cols[e * n_f + row]
                 if g < 0:
                     break  # the pads
-                a = f_vals[e * n_f + row]
-                if numeric != 0 and a == scalar(0.0):
-                    continue
                 j, mg = decode(Lf, g)
                 if not unknown(mg, j, Lf.cells, int(j == Lf.open_axis)):
                     continue
@@ -342,11 +335,107 @@ def galerkin_kernels(dim: int, scalar: type) -> GalerkinKernels:
                     if s < 0:
                         wp.atomic_add(overflow, 0, 1)
                         continue
-                    if numeric == 0:
-                        table[base + s] = 1
-                    else:
-                        p = table[base + s]
-                        c_vals[p] = c_vals[p] + T.scale * wf * a * w
+                    table[base + s] = 1
+
+    @wp.kernel(module="unique", enable_backward=False)
+    def restriction_rows(T: Transfer, Lf: Layout, Lc: Layout, r_width: int, r_rows: wp.array(dtype=wp.int32),
+                         r_vals: wp.array(dtype=scalar), counts: wp.array(dtype=wp.int32)):
+        """P's column I as an ELL row (fine unknown rows f, weights P_fI; the R of the numeric pass up to
+        its scale), the first ``r_width`` of them; counts[I] = how many there are."""
+        I = wp.tid()
+        n_c = Lc.start[3]
+        d, mI = decode(Lc, I)
+        k_out = int(0)
+        if unknown(mI, d, Lc.cells, int(d == Lc.open_axis)):
+            lat = lattice_of(T, d)
+            of = origin_of(T, d)
+            centre = veci()
+            for k in range(wp.static(dim)):
+                X = lat.origin[k] + scalar(mI[k]) / lat.inv_h[k]
+                centre[k] = int(wp.round((X - of[k]) / T.h[k]))
+            W = column_weights(lat, of, T.h, centre, mI)
+            total = 1
+            for k in range(wp.static(dim)):
+                total *= span
+            for q in range(total):
+                f = veci()
+                wf = scalar(1.0)
+                rest = q
+                for k in range(wp.static(dim)):
+                    t = rest % span
+                    f[k] = centre[k] - window + t
+                    wf *= W[k, t]
+                    rest = rest // span
+                if wf == scalar(0.0) or not inside(Lf, d, f):
+                    continue
+                if not unknown(f, d, Lf.cells, int(d == Lf.open_axis)):
+                    continue
+                if k_out < r_width:
+                    r_rows[k_out * n_c + I] = encode(Lf, d, f)
+                    r_vals[k_out * n_c + I] = wf
+                k_out += 1
+        counts[I] = k_out
+        for k in range(k_out, r_width):
+            r_rows[k * n_c + I] = -1
+
+    @wp.kernel(module="unique", enable_backward=False)
+    def prolongation_keys(T: Transfer, Lf: Layout, Lc: Layout, radius: int, keys: wp.array(dtype=wp.int32),
+                          p_vals: wp.array(dtype=scalar)):
+        """P's row g (2^dim corners, slot c at c · n_f + g): the weight and the key of the coarse column J,
+        comp_J · w^dim + Σ_k (m_J,k + radius) w^(dim−1−k) (w = 2 radius + 1), −1 where there is none; a
+        row I's slot of J is then key − Σ_k m_I,k w^(dim−1−k) (the box holds every J: the symbolic pass)."""
+        g = wp.tid()
+        n_f = Lf.start[3]
+        j, mg = decode(Lf, g)
+        w_box = 2 * radius + 1
+        live = unknown(mg, j, Lf.cells, int(j == Lf.open_axis))
+        i0, i1, w0, w1 = weights(lattice_of(T, j), position(mg, origin_of(T, j), T.h))
+        for c in range(wp.static(corners)):
+            idx, w = corner(i0, i1, w0, w1, c)
+            key = int(-1)
+            if live and w != scalar(0.0) and unknown(idx, j, Lc.cells, int(j == Lc.open_axis)):
+                key = j
+                for k in range(wp.static(dim)):
+                    key = key * w_box + idx[k] + radius
+            keys[c * n_f + g] = key
+            p_vals[c * n_f + g] = w
+
+    @wp.kernel(module="unique", enable_backward=False)
+    def numeric(Lf: Layout, Lc: Layout, f_width: int, f_cols: wp.array(dtype=wp.int32), f_vals: wp.array(dtype=scalar),
+                r_width: int, r_rows: wp.array(dtype=wp.int32), r_vals: wp.array(dtype=scalar),
+                keys: wp.array(dtype=wp.int32), p_vals: wp.array(dtype=scalar), radius: int, slots: int,
+                table: wp.array(dtype=wp.int32), c_width: int, c_vals: wp.array(dtype=scalar), scale: scalar):
+        """Row I of R A_f P = scale Σ_f P_fI Σ_g (A_f)_fg P_gJ into the ELL positions of the table."""
+        I = wp.tid()
+        n_f, n_c = Lf.start[3], Lc.start[3]
+        d, mI = decode(Lc, I)
+        base = I * slots
+        for k in range(c_width):
+            c_vals[k * n_c + I] = scalar(0.0)
+        if not unknown(mI, d, Lc.cells, int(d == Lc.open_axis)):
+            c_vals[table[base + slot(d, veci(), radius)]] = scalar(1.0)  # any positive value: b = 0 there, P never reads it
+            return
+        w_box = 2 * radius + 1
+        k0 = int(0)
+        for k in range(wp.static(dim)):
+            k0 = k0 * w_box + mI[k]
+        for r in range(r_width):
+            f = r_rows[r * n_c + I]
+            if f < 0:
+                break
+            wf = scale * r_vals[r * n_c + I]
+            for e in range(f_width):
+                g = f_cols[e * n_f + f]
+                if g < 0:
+                    break
+                a = wf * f_vals[e * n_f + f]
+                if a == scalar(0.0):
+                    continue
+                for c in range(wp.static(corners)):
+                    key = keys[c * n_f + g]
+                    if key >= 0:
+                        p = table[base + key - k0]
+                        c_vals[p] = c_vals[p] + a * p_vals[c * n_f + g]
 
     @wp.kernel(module="unique", enable_backward=False)
     def count(table: wp.array(dtype=wp.int32), slots: int, counts: wp.array(dtype=wp.int32)):
@@ -389,7 +478,7 @@ def galerkin_kernels(dim: int, scalar: type) -> GalerkinKernels:
         for k in range(k_out, c_width):
             c_cols[k * n_c + I] = -1
 
-    return GalerkinKernels(product, count, fill)
+    return GalerkinKernels(product, count, fill, restriction_rows, prolongation_keys, numeric)
 
 
 class SparseKernels(NamedTuple):

@@ -147,8 +147,7 @@ class GalerkinHierarchy:
                 table = wp.zeros(n * slots, dtype=wp.int32, device=dev)
                 overflow.zero_()
                 wp.launch(kernels.product, dim=n, device=dev,
-                          inputs=[T, Lf, Lc, A.width, A.columns, A.values, radius, slots, 0, table,
-                                  0, wp.zeros(1, dtype=sc, device=dev), overflow])
+                          inputs=[T, Lf, Lc, A.width, A.columns, radius, slots, table, overflow])
                 if int(overflow.numpy()[0]) == 0:
                     break
                 radius += 1
@@ -158,7 +157,19 @@ class GalerkinHierarchy:
             cols = wp.empty(n * width, dtype=wp.int32, device=dev)
             wp.launch(kernels.fill, dim=n, inputs=[Lc, radius, slots, table, width, cols], device=dev)
             self.matrices.append(SparseMatrix(n, width, cols, wp.zeros(n * width, dtype=sc, device=dev)))
-            self.products.append(dict(T=T, Lf=Lf, Lc=Lc, radius=radius, slots=slots, table=table, overflow=overflow))
+            # the numeric pass's R (P's columns as rows) and P (its rows with their slot keys): fixed maps
+            empty_i, empty_s = wp.zeros(1, dtype=wp.int32, device=dev), wp.zeros(1, dtype=sc, device=dev)
+            wp.launch(kernels.restriction_rows, dim=n, inputs=[T, Lf, Lc, 0, empty_i, empty_s, counts], device=dev)
+            r_width = int(counts.numpy().max())
+            r_rows = wp.empty(n * r_width, dtype=wp.int32, device=dev)
+            r_vals = wp.empty(n * r_width, dtype=sc, device=dev)
+            wp.launch(kernels.restriction_rows, dim=n, inputs=[T, Lf, Lc, r_width, r_rows, r_vals, counts], device=dev)
+            n_f = fine.system.velocity_size
+            keys = wp.empty(n_f * 2**dim, dtype=wp.int32, device=dev)
+            p_vals = wp.empty(n_f * 2**dim, dtype=sc, device=dev)
+            wp.launch(kernels.prolongation_keys, dim=n_f, inputs=[T, Lf, Lc, radius, keys, p_vals], device=dev)
+            self.products.append(dict(Lf=Lf, Lc=Lc, radius=radius, slots=slots, table=table, r_width=r_width,
+                                      r_rows=r_rows, r_vals=r_vals, keys=keys, p_vals=p_vals, scale=T.scale))
 
     def update(self) -> None:
         """Every matrix from the fine level's current operator: probe it, then R A P level by level."""
@@ -167,9 +178,10 @@ class GalerkinHierarchy:
         probe(top, self.fine, self.colours)
         kernels = GK.galerkin_kernels(dim, sc)
         for A, C, pr, coarse in zip(self.matrices[:-1], self.matrices[1:], self.products, self.levels[1:]):
-            wp.launch(kernels.product, dim=C.rows, device=dev,
-                      inputs=[pr["T"], pr["Lf"], pr["Lc"], A.width, A.columns, A.values, pr["radius"], pr["slots"], 1,
-                              pr["table"], C.width, C.values, pr["overflow"]])
+            wp.launch(kernels.numeric, dim=C.rows, device=dev,
+                      inputs=[pr["Lf"], pr["Lc"], A.width, A.columns, A.values, pr["r_width"], pr["r_rows"], pr["r_vals"],
+                              pr["keys"], pr["p_vals"], pr["radius"], pr["slots"], pr["table"], C.width, C.values,
+                              pr["scale"]])
 
     @property
     def entries_per_row(self) -> list[float]:
