@@ -10,12 +10,14 @@ Matrices are in ELL layout over the flat velocity rows (v_x, v_y[, v_z] in C ord
 :class:`~warpmic.stokes.system.StokesSystem` lays them out): ``width`` slots a row, slot k of row i at
 k · rows + i (consecutive rows' k-th entries are adjacent: coalesced on the GPU), a column −1 an
 empty slot. Rows and columns are decoded to (component, node index)
-through a :class:`Layout`. One thread per coarse row I walks the fine rows f of P's column I (a
-window of fine nodes around I, weights from the transfer functions, so P here is the kernels' P),
-their stencil entries g and the coarse corners J of P's row g, and adds into row I's slot of
-J − I (a box of offsets, ``radius`` per axis, per component): no atomics, so the sum is
-deterministic. The symbolic pass flags the slots (and counts any J outside the box, which the
-host turns into a larger box); the numeric pass accumulates through the slot → ELL position table.
+through a :class:`Layout`. One thread per coarse row I: P's column I as a row of fine nodes f (a
+window of fine nodes around I, weights from the transfer functions, so P here is the kernels' P;
+:func:`restriction_rows`, once per hierarchy), their stencil entries g and the coarse corners J of
+P's row g, each added into row I's slot of J − I (a box of offsets, ``radius`` per axis, per
+component): no atomics, so the sum is deterministic. The symbolic pass flags the slots (and counts
+any J outside the box, which the host turns into a larger box); the numeric pass (each refresh)
+reads P's rows with their slot keys (:func:`prolongation_keys`) and accumulates through the slot →
+ELL position table.
 
 The fine operator itself is read off the matrix-free one by probing: 3^dim colours per component
 (node index mod 3 along each axis), whose nodes are at least three apart, so within one row's
@@ -281,48 +283,25 @@ def galerkin_kernels(dim: int, scalar: type) -> GalerkinKernels:
         return s
 
     @wp.kernel(module="unique", enable_backward=False)
-    def product(T: Transfer, Lf: Layout, Lc: Layout, f_width: int, f_cols: wp.array(dtype=wp.int32),
-                radius: int, slots: int, table: wp.array(dtype=wp.int32), overflow: wp.array(dtype=wp.int32)):
+    def product(T: Transfer, Lf: Layout, Lc: Layout, r_width: int, r_rows: wp.array(dtype=wp.int32), f_width: int,
+                f_cols: wp.array(dtype=wp.int32), radius: int, slots: int, table: wp.array(dtype=wp.int32),
+                overflow: wp.array(dtype=wp.int32)):
         """The symbolic pass over row I of R A_f P: flags its slots in ``table`` (1), counts columns
-        outside the box in ``overflow``. Walks P's column I through the window (:func:`column_weights`)
-        and P's rows from the transfer functions, so the pattern is the kernels' P's."""
+        outside the box in ``overflow``. P's column I from :func:`restriction_rows`, P's rows from the
+        transfer functions, so the pattern is the kernels' P's."""
         I = wp.tid()
-        n_f = Lf.start[3]
+        n_f, n_c = Lf.start[3], Lc.start[3]
         d, mI = decode(Lc, I)
         base = I * slots
         table[base + slot(d, veci(), radius)] = 1  # always in the pattern: a Dirichlet row keeps 1 there
-        if not unknown(mI, d, Lc.cells, int(d == Lc.open_axis)):
-            return
-        lat = lattice_of(T, d)
-        of = origin_of(T, d)
-        centre = veci()
-        for k in range(wp.static(dim)):
-            X = lat.origin[k] + scalar(mI[k]) / lat.inv_h[k]
-            centre[k] = int(wp.round((X - of[k]) / T.h[k]))
-        W = column_weights(lat, of, T.h, centre, mI)
-        total = 1
-        for k in range(wp.static(dim)):
-            total *= span
-        for q in range(total):
-            f = veci()
-            wf = scalar(1.0)
-            rest = q
-            for k in range(wp.static(dim)):
-                t = rest % span
-                f[k] = centre[k] - window + t
-                wf *= W[k, t]
-                rest = rest // span
-            if wf == scalar(0.0):
-                continue
-            if not inside(Lf, d, f):
-                continue
-            if not unknown(f, d, Lf.cells, int(d == Lf.open_axis)):
-                continue
-            row = encode(Lf, d, f)
+        for r in range(r_width):
+            row = r_rows[r * n_c + I]
+            if row < 0:
+                break  # the pads (a Dirichlet row has none)
             for e in range(f_width):
                 g = f_cols[e * n_f + row]
                 if g < 0:
-                    break  # the pads
+                    break
                 j, mg = decode(Lf, g)
                 if not unknown(mg, j, Lf.cells, int(j == Lf.open_axis)):
                     continue

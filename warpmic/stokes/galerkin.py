@@ -139,7 +139,15 @@ class GalerkinHierarchy:
         for fine, coarse in zip(levels[:-1], levels[1:]):
             A = self.matrices[-1]
             T, Lf, Lc = _transfer(fine, coarse), _layout(fine.system), _layout(coarse.system)
-            n = coarse.system.velocity_size
+            n, n_f = coarse.system.velocity_size, fine.system.velocity_size
+            # R (P's columns as ELL rows) and P (its rows with their slot keys, below): fixed maps
+            counts = wp.empty(n, dtype=wp.int32, device=dev)
+            empty_i, empty_s = wp.zeros(1, dtype=wp.int32, device=dev), wp.zeros(1, dtype=sc, device=dev)
+            wp.launch(kernels.restriction_rows, dim=n, inputs=[T, Lf, Lc, 0, empty_i, empty_s, counts], device=dev)
+            r_width = int(counts.numpy().max())
+            r_rows = wp.empty(n * r_width, dtype=wp.int32, device=dev)
+            r_vals = wp.empty(n * r_width, dtype=sc, device=dev)
+            wp.launch(kernels.restriction_rows, dim=n, inputs=[T, Lf, Lc, r_width, r_rows, r_vals, counts], device=dev)
             radius = 2 if A is self.fine else 3  # the reach of R A P (module doc of galerkin_kernels), grown on overflow
             overflow = wp.zeros(1, dtype=wp.int32, device=dev)
             while True:
@@ -147,24 +155,15 @@ class GalerkinHierarchy:
                 table = wp.zeros(n * slots, dtype=wp.int32, device=dev)
                 overflow.zero_()
                 wp.launch(kernels.product, dim=n, device=dev,
-                          inputs=[T, Lf, Lc, A.width, A.columns, radius, slots, table, overflow])
+                          inputs=[T, Lf, Lc, r_width, r_rows, A.width, A.columns, radius, slots, table, overflow])
                 if int(overflow.numpy()[0]) == 0:
                     break
                 radius += 1
-            counts = wp.empty(n, dtype=wp.int32, device=dev)
             wp.launch(kernels.count, dim=n, inputs=[table, slots, counts], device=dev)
             width = int(counts.numpy().max())  # once per hierarchy
             cols = wp.empty(n * width, dtype=wp.int32, device=dev)
             wp.launch(kernels.fill, dim=n, inputs=[Lc, radius, slots, table, width, cols], device=dev)
             self.matrices.append(SparseMatrix(n, width, cols, wp.zeros(n * width, dtype=sc, device=dev)))
-            # the numeric pass's R (P's columns as rows) and P (its rows with their slot keys): fixed maps
-            empty_i, empty_s = wp.zeros(1, dtype=wp.int32, device=dev), wp.zeros(1, dtype=sc, device=dev)
-            wp.launch(kernels.restriction_rows, dim=n, inputs=[T, Lf, Lc, 0, empty_i, empty_s, counts], device=dev)
-            r_width = int(counts.numpy().max())
-            r_rows = wp.empty(n * r_width, dtype=wp.int32, device=dev)
-            r_vals = wp.empty(n * r_width, dtype=sc, device=dev)
-            wp.launch(kernels.restriction_rows, dim=n, inputs=[T, Lf, Lc, r_width, r_rows, r_vals, counts], device=dev)
-            n_f = fine.system.velocity_size
             keys = wp.empty(n_f * 2**dim, dtype=wp.int32, device=dev)
             p_vals = wp.empty(n_f * 2**dim, dtype=sc, device=dev)
             wp.launch(kernels.prolongation_keys, dim=n_f, inputs=[T, Lf, Lc, radius, keys, p_vals], device=dev)
