@@ -199,7 +199,7 @@ def sphere_rows(args) -> list[dict]:
                         rows.append(row)
                         _print(row)
                         continue
-                    except RuntimeError as error:  # e.g. a device allocation that does not fit (256³): the row says so
+                    except (RuntimeError, ValueError) as error:  # a device allocation or an index range that does not fit (256³)
                         row = dict(base, converged=False, iterations=-1, seconds=float("nan"), residual=float("nan"),
                                    stop=f"error: {str(error)[:80]}")
                         rows.append(row)

@@ -139,10 +139,14 @@ def test_galerkin_with_fused_sweeps_and_device_coefficients_is_the_same_cycle(de
     assert counts[1] == counts[0] and abs(counts[2] - counts[0]) <= 1 and abs(counts[3] - counts[0]) <= 2, counts
 
 
-def test_bad_coarse_option_raises(device):
+def test_bad_coarse_option_raises(device, monkeypatch):
     grid = wm.Grid((8, 8), (1.0, 1.0), device=device)
     system = StokesSystem(grid, 1.0, density=lambda *x: x[-1])
     with pytest.raises(ValueError, match="coarse must be one of"):
         MultigridPreconditioner(system, coarse="algebraic")
     with pytest.raises(ValueError, match="coarse"):
         wm.solve_stokes(grid, viscosity=1.0, density=lambda *x: x[-1], coarse="Galerkin")
+    # a level whose slot table would pass int32 indexing (256³ in 3D) is refused by name, not overrun
+    monkeypatch.setattr(G, "_INDEX_LIMIT", 1000)
+    with pytest.raises(ValueError, match="int32"):
+        MultigridPreconditioner(system, coarse="galerkin", coarsest_size=20)

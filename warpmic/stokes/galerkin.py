@@ -29,6 +29,8 @@ from .._kernels.lattice import types
 __all__ = ["SparseMatrix", "GalerkinHierarchy", "transfer_matrix"]
 
 _COMPONENTS = ("vx", "vy", "vz")
+_INDEX_LIMIT = 2**31 - 1  # entries of one array the int32 kernel indices reach (the first coarse level's slot table
+# passes it at 256³: 6.3 M rows × 375 slots)
 
 
 class SparseMatrix:
@@ -152,6 +154,10 @@ class GalerkinHierarchy:
             overflow = wp.zeros(1, dtype=wp.int32, device=dev)
             while True:
                 slots = dim * (2 * radius + 1) ** dim
+                if n * slots >= _INDEX_LIMIT:  # the kernels index with int32
+                    raise ValueError(f"coarse='galerkin': the slot table of a {coarse.system.grid.cells} level has "
+                                     f"{n * slots:.3g} entries, beyond int32 indexing (2^31); use "
+                                     "coarse='rediscretised' on grids this large")
                 table = wp.zeros(n * slots, dtype=wp.int32, device=dev)
                 overflow.zero_()
                 wp.launch(kernels.product, dim=n, device=dev,
