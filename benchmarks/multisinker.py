@@ -39,7 +39,8 @@ sinker count and method, a panel per dimension and size).
 sampled sphere of ``benchmarks/stokes.py`` and the volume-fraction smoothed one of
 ``benchmarks/sphere_reference.py``) with the default multigrid, iterations, seconds and sinking speed per
 size (about 2 minutes on an H100 to 256³, most of it the host-side volume fractions and coefficients).
-``--refresh-sizes``: the cost of a multigrid refresh in a Picard-like loop, ``reuse_setup`` off and on
+``--sphere-cost``: each sphere row also times a multigrid build, a refresh and one application
+(:func:`preconditioner_cost`). ``--refresh-sizes``: the cost of a multigrid refresh in a Picard-like loop, ``reuse_setup`` off and on
 (:func:`refresh_rows`).
 
 CPU default (2 cores, about 5 minutes): 2D 64² for 1-32 sinkers at Δη = 1, 1e2, 1e4, 1e6, 1e8
@@ -209,9 +210,38 @@ def sphere_rows(args) -> list[dict]:
                 reach = {f"it_{t:.0e}": int(np.argmax(history <= t)) if np.any(history <= t) else -1 for t in (1e-4, 1e-6)}
                 row = dict(base, converged=True, iterations=sol.iterations, seconds=sol.seconds, residual=sol.residual,
                            stop=sol.stop_reason, speed=sinking_speed(sol, phi_z), **reach)
+                if args.sphere_cost:
+                    row.update(preconditioner_cost(grid, viscosity, density, options))
                 rows.append(row)
                 _print(row)
     return rows
+
+
+def preconditioner_cost(grid, viscosity, density, options: dict, *, applications: int = 5) -> dict:
+    """Seconds of one multigrid refresh (the set-up a solve and a time step pay; the hierarchy built
+    and compiled before) and milliseconds per preconditioner application (synchronised), for
+    ``--sphere-cost``: which part of a solve the option changes."""
+    from warpmic.stokes.multigrid import MultigridPreconditioner, preconditioner_options
+    from warpmic.stokes.system import StokesSystem
+
+    system = StokesSystem(grid, viscosity, density=density, gravity=(0.0, 0.0, -1.0))
+    start = time.perf_counter()
+    pre = MultigridPreconditioner(system, **preconditioner_options(options))
+    wp.synchronize_device(grid.device)
+    build = time.perf_counter() - start
+    start = time.perf_counter()
+    pre.refresh()
+    wp.synchronize_device(grid.device)
+    refresh = time.perf_counter() - start
+    src, dst = system.zeros(), system.zeros()
+    src.assign(np.random.default_rng(0).standard_normal(system.size).astype(np.dtype(grid.dtype)))
+    pre.apply(src, dst)  # capture / record
+    wp.synchronize_device(grid.device)
+    start = time.perf_counter()
+    for _ in range(applications):
+        pre.apply(src, dst)
+    wp.synchronize_device(grid.device)
+    return dict(build_s=build, refresh_s=refresh, apply_ms=1e3 * (time.perf_counter() - start) / applications)
 
 
 def refresh_rows(args) -> list[dict]:
@@ -351,6 +381,8 @@ def main() -> None:
                         help='with --sphere-sizes: JSON list of multigrid option sets, e.g. \'[{}, {"eigen_iterations": 60}]\'')
     parser.add_argument("--sphere-means", default="staircase,harmonic",
                         help="with --sphere-sizes: staircase (sampled) and/or harmonic (volume-fraction smoothed) spheres")
+    parser.add_argument("--sphere-cost", action="store_true",
+                        help="with --sphere-sizes: also time one preconditioner build, refresh and application per row")
     parser.add_argument("--refresh-sizes", default=None,
                         help="instead: the refresh cost of a Picard-like loop at these 2D sizes, e.g. 32,64")
     parser.add_argument("--suffix", default="", help="appended to the result files' names")
