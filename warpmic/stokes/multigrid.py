@@ -75,11 +75,12 @@ of the rediscretisation with tent-averaged viscosities, the fine level staying m
 matrix, for the first product, probed from the operator). Same smoother, Chebyshev bounds (power
 iterations on D⁻¹A_c, D the diagonal of A_c), coarsest dense inverse, deflation and stiff-edge
 blocks (those two live on the fine level); the fused sweeps apply to the fine level only. Measured
-(staircase sphere at 1e6, rtol 1e-8, CPU): 16³ / 24³ / 32³ / 64³ 16 / 17 / 19 / 24 iterations
-against 18 / 18 / 23 / 30 rediscretised (smoothed sphere 32³ 24 → 19; multi-sinkers at 1e6, 8 bodies:
-2D 64² 27 → 24, 3D 16³ 30 → 28): fewer iterations, the growth from 32³ to 64³ is +5 against +7,
-still above the issue's 2 per doubling; a coarse matrix holds 115-170 entries a row (3D), so each
-cycle costs about twice the rediscretised one on the CPU and the option is not the default
+(staircase sphere at 1e6, rtol 1e-8, CPU): 16³ / 24³ / 32³ / 48³ / 64³ 16 / 17 / 19 / 21 / 25 iterations
+against 18 / 18 / 23 / 24 / 30 rediscretised (smoothed sphere 32³ / 48³ 24 → 19 / 24 → 21; multi-sinkers
+at 1e6, 8 bodies: 2D 64² 27 → 24, 2D 128² 32 → 28, 3D 16³ 30 → 28, 3D 32³ 24 → 24): fewer
+iterations on one body, the growth from 32³ to 64³ +6 against +7, still above the issue's 2 per
+doubling; a coarse matrix holds 115-170 entries a row (3D), so each cycle costs about twice the
+rediscretised one on the CPU (64³: 185 s against 111 s) and the option is not the default
 (benchmarks/results/README.md, "Session 9, Stokes").
 
 Schur options (``schur``, session 7): ``"lumped"`` (default) is the diagonal above; ``"wbfbt"`` and
