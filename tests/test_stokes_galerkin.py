@@ -150,3 +150,22 @@ def test_bad_coarse_option_raises(device, monkeypatch):
     monkeypatch.setattr(G, "_INDEX_LIMIT", 1000)
     with pytest.raises(ValueError, match="int32"):
         MultigridPreconditioner(system, coarse="galerkin", coarsest_size=20)
+
+
+def test_model_with_galerkin_levels_restarts_bit_for_bit(assert_restarts_bit_for_bit):
+    """A time loop with ``stokes={"coarse": "galerkin"}`` (a dense layer over a light one, 2D 16², a
+    viscosity jump of 1e3): 4 steps straight equal 2, state(), restore, 2 more, bit for bit. The
+    Galerkin matrices are rebuilt from the restored viscosities at each refresh (no hidden state)."""
+
+    def build():
+        grid = wm.Grid(cells=(16, 16), extent=(1.0, 1.0), device="cpu")
+        materials = wm.Materials([wm.Material("light", density=1000.0, viscosity=1.0),
+                                  wm.Material("dense", density=1010.0, viscosity=1.0e3)])
+        markers = wm.Markers.fill(grid, per_cell=3, jitter=0.5, seed=1)
+        x = markers.positions.numpy()
+        markers.set_material(np.where(x[:, 1] > 0.5 + 0.05 * np.cos(np.pi * x[:, 0]), 1, 0))
+        return wm.Model(grid, markers, materials, gravity=(0.0, -10.0),
+                        stokes={"method": "multigrid", "rtol": 1e-8, "coarse": "galerkin", "coarsest_size": 100})
+
+    straight, _ = assert_restarts_bit_for_bit(build)
+    assert straight._stokes_solver.preconditioner._galerkin is not None
