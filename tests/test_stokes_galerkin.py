@@ -63,11 +63,13 @@ def test_transfer_matrix_is_the_prolongation_kernel(device, cells, bc):
 
 
 @pytest.mark.parametrize("cells,bc", CASES, ids=["8^3", "9x7x10-noslip", "13x10-free-surface"])
-def test_galerkin_levels_equal_scipy_rap(device, cells, bc):
+def test_galerkin_levels_equal_scipy_rap(device, cells, bc, monkeypatch):
     """The probed fine matrix equals the assembled velocity block, and every coarse matrix equals
     s Pᵀ A P of the level above to 1e-12 (a colour collision, a missing stencil slot, a wrong weight,
-    index or offset box breaks it); coarse Dirichlet rows are the identity. After a viscosity change,
-    refresh() recomputes them (a stale matrix fails the second round)."""
+    index, offset box or bisection breaks it); coarse Dirichlet rows are the identity. The symbolic
+    pass runs in chunks of a few rows here (a chunk offset off by one breaks it). After a viscosity
+    change, refresh() recomputes them (a stale matrix fails the second round)."""
+    monkeypatch.setattr(G, "_TABLE_ENTRIES", 5000)
     system = _system(cells, bc, device)
     mg = MultigridPreconditioner(system, coarsest_size=50, coarse="galerkin")
     for round_ in range(2):
@@ -146,8 +148,8 @@ def test_bad_coarse_option_raises(device, monkeypatch):
         MultigridPreconditioner(system, coarse="algebraic")
     with pytest.raises(ValueError, match="coarse"):
         wm.solve_stokes(grid, viscosity=1.0, density=lambda *x: x[-1], coarse="Galerkin")
-    # a level whose slot table would pass int32 indexing (256³ in 3D) is refused by name, not overrun
-    monkeypatch.setattr(G, "_INDEX_LIMIT", 1000)
+    # a level whose arrays would pass int32 indexing is refused by name, not overrun
+    monkeypatch.setattr(G, "_INDEX_LIMIT", 100)
     with pytest.raises(ValueError, match="int32"):
         MultigridPreconditioner(system, coarse="galerkin", coarsest_size=20)
 

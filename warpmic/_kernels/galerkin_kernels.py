@@ -15,9 +15,10 @@ window of fine nodes around I, weights from the transfer functions, so P here is
 :func:`restriction_rows`, once per hierarchy), their stencil entries g and the coarse corners J of
 P's row g, each added into row I's slot of J − I (a box of offsets, ``radius`` per axis, per
 component): no atomics, so the sum is deterministic. The symbolic pass flags the slots (and counts
-any J outside the box, which the host turns into a larger box); the numeric pass (each refresh)
-reads P's rows with their slot keys (:func:`prolongation_keys`) and accumulates through the slot →
-ELL position table.
+any J outside the box, which the host turns into a larger box) over chunks of rows, each chunk's
+flag table reused; the numeric pass (each refresh) reads P's rows with their coarse columns
+(:func:`prolongation_keys`) and finds each J in row I's ascending columns by bisection, so no table
+outlives the set-up.
 
 The fine operator itself is read off the matrix-free one by probing: 3^dim colours per component
 (node index mod 3 along each axis), whose nodes are at least three apart, so within one row's
@@ -284,15 +285,17 @@ def galerkin_kernels(dim: int, scalar: type) -> GalerkinKernels:
 
     @wp.kernel(module="unique", enable_backward=False)
     def product(T: Transfer, Lf: Layout, Lc: Layout, r_width: int, r_rows: wp.array(dtype=wp.int32), f_width: int,
-                f_cols: wp.array(dtype=wp.int32), radius: int, slots: int, table: wp.array(dtype=wp.int32),
+                f_cols: wp.array(dtype=wp.int32), radius: int, slots: int, row0: int, table: wp.array(dtype=wp.int32),
                 overflow: wp.array(dtype=wp.int32)):
-        """The symbolic pass over row I of R A_f P: flags its slots in ``table`` (1), counts columns
-        outside the box in ``overflow``. P's column I from :func:`restriction_rows`, P's rows from the
-        transfer functions, so the pattern is the kernels' P's."""
-        I = wp.tid()
+        """The symbolic pass over row I = row0 + thread of R A_f P: flags its slots in ``table`` (a
+        chunk of rows from row0, ``slots`` a row), counts columns outside the box in ``overflow``. P's
+        column I from :func:`restriction_rows`, P's rows from the transfer functions, so the pattern is
+        the kernels' P's."""
+        t = wp.tid()
+        I = row0 + t
         n_f, n_c = Lf.start[3], Lc.start[3]
         d, mI = decode(Lc, I)
-        base = I * slots
+        base = t * slots
         table[base + slot(d, veci(), radius)] = 1  # always in the pattern: a Dirichlet row keeps 1 there
         for r in range(r_width):
             row = r_rows[r * n_c + I]
@@ -358,46 +361,51 @@ def galerkin_kernels(dim: int, scalar: type) -> GalerkinKernels:
             r_rows[k * n_c + I] = -1
 
     @wp.kernel(module="unique", enable_backward=False)
-    def prolongation_keys(T: Transfer, Lf: Layout, Lc: Layout, radius: int, keys: wp.array(dtype=wp.int32),
+    def prolongation_keys(T: Transfer, Lf: Layout, Lc: Layout, keys: wp.array(dtype=wp.int32),
                           p_vals: wp.array(dtype=scalar)):
-        """P's row g (2^dim corners, slot c at c · n_f + g): the weight and the key of the coarse column J,
-        comp_J · w^dim + Σ_k (m_J,k + radius) w^(dim−1−k) (w = 2 radius + 1), −1 where there is none; a
-        row I's slot of J is then key − Σ_k m_I,k w^(dim−1−k) (the box holds every J: the symbolic pass)."""
+        """P's row g (2^dim corners, slot c at c · n_f + g): the coarse column J (flat) and its weight,
+        −1 where there is none."""
         g = wp.tid()
         n_f = Lf.start[3]
         j, mg = decode(Lf, g)
-        w_box = 2 * radius + 1
         live = unknown(mg, j, Lf.cells, int(j == Lf.open_axis))
         i0, i1, w0, w1 = weights(lattice_of(T, j), position(mg, origin_of(T, j), T.h))
         for c in range(wp.static(corners)):
             idx, w = corner(i0, i1, w0, w1, c)
             key = int(-1)
             if live and w != scalar(0.0) and unknown(idx, j, Lc.cells, int(j == Lc.open_axis)):
-                key = j
-                for k in range(wp.static(dim)):
-                    key = key * w_box + idx[k] + radius
+                key = encode(Lc, j, idx)
             keys[c * n_f + g] = key
             p_vals[c * n_f + g] = w
+
+    @wp.func
+    def position_of(c_cols: wp.array(dtype=wp.int32), c_width: int, n_c: int, I: int, J: int) -> int:
+        """The ELL position of column J in row I (its columns ascending, −1 pads last; J is in the pattern)."""
+        lo = int(0)
+        hi = c_width
+        while lo < hi:
+            mid = (lo + hi) // 2
+            c = c_cols[mid * n_c + I]
+            if c >= 0 and c < J:
+                lo = mid + 1
+            else:
+                hi = mid
+        return wp.min(lo, c_width - 1) * n_c + I
 
     @wp.kernel(module="unique", enable_backward=False)
     def numeric(Lf: Layout, Lc: Layout, f_width: int, f_cols: wp.array(dtype=wp.int32), f_vals: wp.array(dtype=scalar),
                 r_width: int, r_rows: wp.array(dtype=wp.int32), r_vals: wp.array(dtype=scalar),
-                keys: wp.array(dtype=wp.int32), p_vals: wp.array(dtype=scalar), radius: int, slots: int,
-                table: wp.array(dtype=wp.int32), c_width: int, c_vals: wp.array(dtype=scalar), scale: scalar):
-        """Row I of R A_f P = scale Σ_f P_fI Σ_g (A_f)_fg P_gJ into the ELL positions of the table."""
+                keys: wp.array(dtype=wp.int32), p_vals: wp.array(dtype=scalar), c_width: int,
+                c_cols: wp.array(dtype=wp.int32), c_vals: wp.array(dtype=scalar), scale: scalar):
+        """Row I of R A_f P = scale Σ_f P_fI Σ_g (A_f)_fg P_gJ, each J found in the row's sorted columns."""
         I = wp.tid()
         n_f, n_c = Lf.start[3], Lc.start[3]
         d, mI = decode(Lc, I)
-        base = I * slots
         for k in range(c_width):
             c_vals[k * n_c + I] = scalar(0.0)
         if not unknown(mI, d, Lc.cells, int(d == Lc.open_axis)):
-            c_vals[table[base + slot(d, veci(), radius)]] = scalar(1.0)  # any positive value: b = 0 there, P never reads it
+            c_vals[position_of(c_cols, c_width, n_c, I, I)] = scalar(1.0)  # any positive value: b = 0 there, P never reads it
             return
-        w_box = 2 * radius + 1
-        k0 = int(0)
-        for k in range(wp.static(dim)):
-            k0 = k0 * w_box + mI[k]
         for r in range(r_width):
             f = r_rows[r * n_c + I]
             if f < 0:
@@ -411,26 +419,27 @@ def galerkin_kernels(dim: int, scalar: type) -> GalerkinKernels:
                 if a == scalar(0.0):
                     continue
                 for c in range(wp.static(corners)):
-                    key = keys[c * n_f + g]
-                    if key >= 0:
-                        p = table[base + key - k0]
+                    J = keys[c * n_f + g]
+                    if J >= 0:
+                        p = position_of(c_cols, c_width, n_c, I, J)
                         c_vals[p] = c_vals[p] + a * p_vals[c * n_f + g]
 
     @wp.kernel(module="unique", enable_backward=False)
-    def count(table: wp.array(dtype=wp.int32), slots: int, counts: wp.array(dtype=wp.int32)):
-        I = wp.tid()
+    def count(table: wp.array(dtype=wp.int32), slots: int, row0: int, counts: wp.array(dtype=wp.int32)):
+        t = wp.tid()
         n = int(0)
         for s in range(slots):
-            if table[I * slots + s] != 0:
+            if table[t * slots + s] != 0:
                 n += 1
-        counts[I] = n
+        counts[row0 + t] = n
 
     @wp.kernel(module="unique", enable_backward=False)
-    def fill(Lc: Layout, radius: int, slots: int, table: wp.array(dtype=wp.int32), c_width: int,
+    def fill(Lc: Layout, radius: int, slots: int, table: wp.array(dtype=wp.int32), row0: int, c_width: int,
              c_cols: wp.array(dtype=wp.int32)):
-        """Row I's columns in slot order (ascending: components, then the box in C order; −1 pads to
-        ``c_width``), and the table turned from flags into ELL positions (−1: not in the pattern)."""
-        I = wp.tid()
+        """Row I = row0 + thread's columns in slot order (ascending: components, then the box in C order;
+        −1 pads to ``c_width``) from its flags in the chunk's ``table``."""
+        t = wp.tid()
+        I = row0 + t
         n_c = Lc.start[3]
         d, mI = decode(Lc, I)
         w = 2 * radius + 1
@@ -439,9 +448,7 @@ def galerkin_kernels(dim: int, scalar: type) -> GalerkinKernels:
             per *= w
         k_out = int(0)
         for s in range(slots):
-            at = I * slots + s
-            if table[at] == 0:
-                table[at] = -1
+            if table[t * slots + s] == 0:
                 continue
             j = s // per
             rest = s - j * per
@@ -450,9 +457,7 @@ def galerkin_kernels(dim: int, scalar: type) -> GalerkinKernels:
                 k = wp.static(dim - 1) - kk
                 m[k] = mI[k] + rest % w - radius
                 rest = rest // w
-            p = k_out * n_c + I
-            c_cols[p] = encode(Lc, j, m)
-            table[at] = p
+            c_cols[k_out * n_c + I] = encode(Lc, j, m)
             k_out += 1
         for k in range(k_out, c_width):
             c_cols[k * n_c + I] = -1

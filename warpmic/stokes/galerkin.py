@@ -29,8 +29,15 @@ from .._kernels.lattice import types
 __all__ = ["SparseMatrix", "GalerkinHierarchy", "transfer_matrix"]
 
 _COMPONENTS = ("vx", "vy", "vz")
-_INDEX_LIMIT = 2**31 - 1  # entries of one array the int32 kernel indices reach (the first coarse level's slot table
-# passes it at 256³: 6.3 M rows × 375 slots)
+_INDEX_LIMIT = 2**31 - 1  # entries of one array the int32 kernel indices reach
+_TABLE_ENTRIES = 2**26  # flags of one chunk of rows in the symbolic pass (256 MB)
+
+
+def _check_index(entries: int, level) -> None:
+    """Refuse, by name, an array the kernels' int32 indices would not reach."""
+    if entries >= _INDEX_LIMIT:
+        raise ValueError(f"coarse='galerkin': an array of the {level.system.grid.cells} level would have {entries:.3g} "
+                         "entries, beyond int32 indexing (2^31); use coarse='rediscretised' on grids this large")
 
 
 class SparseMatrix:
@@ -142,39 +149,48 @@ class GalerkinHierarchy:
             A = self.matrices[-1]
             T, Lf, Lc = _transfer(fine, coarse), _layout(fine.system), _layout(coarse.system)
             n, n_f = coarse.system.velocity_size, fine.system.velocity_size
-            # R (P's columns as ELL rows) and P (its rows with their slot keys, below): fixed maps
+            # R (P's columns as ELL rows) and P (its rows with their coarse columns, below): fixed maps
             counts = wp.empty(n, dtype=wp.int32, device=dev)
             empty_i, empty_s = wp.zeros(1, dtype=wp.int32, device=dev), wp.zeros(1, dtype=sc, device=dev)
             wp.launch(kernels.restriction_rows, dim=n, inputs=[T, Lf, Lc, 0, empty_i, empty_s, counts], device=dev)
             r_width = int(counts.numpy().max())
+            _check_index(n * r_width, coarse)
             r_rows = wp.empty(n * r_width, dtype=wp.int32, device=dev)
             r_vals = wp.empty(n * r_width, dtype=sc, device=dev)
             wp.launch(kernels.restriction_rows, dim=n, inputs=[T, Lf, Lc, r_width, r_rows, r_vals, counts], device=dev)
             radius = 2 if A is self.fine else 3  # the reach of R A P (module doc of galerkin_kernels), grown on overflow
             overflow = wp.zeros(1, dtype=wp.int32, device=dev)
-            while True:
+            while True:  # the row lengths, chunk by chunk (a table of chunk × slots flags)
                 slots = dim * (2 * radius + 1) ** dim
-                if n * slots >= _INDEX_LIMIT:  # the kernels index with int32
-                    raise ValueError(f"coarse='galerkin': the slot table of a {coarse.system.grid.cells} level has "
-                                     f"{n * slots:.3g} entries, beyond int32 indexing (2^31); use "
-                                     "coarse='rediscretised' on grids this large")
-                table = wp.zeros(n * slots, dtype=wp.int32, device=dev)
+                chunk = max(1, min(n, _TABLE_ENTRIES // slots))
+                table = wp.empty(chunk * slots, dtype=wp.int32, device=dev)
                 overflow.zero_()
-                wp.launch(kernels.product, dim=n, device=dev,
-                          inputs=[T, Lf, Lc, r_width, r_rows, A.width, A.columns, radius, slots, table, overflow])
+                for row0 in range(0, n, chunk):
+                    rows = min(chunk, n - row0)
+                    table.zero_()
+                    wp.launch(kernels.product, dim=rows, device=dev, inputs=[T, Lf, Lc, r_width, r_rows, A.width,
+                                                                             A.columns, radius, slots, row0, table, overflow])
+                    wp.launch(kernels.count, dim=rows, inputs=[table, slots, row0, counts], device=dev)
                 if int(overflow.numpy()[0]) == 0:
                     break
                 radius += 1
-            wp.launch(kernels.count, dim=n, inputs=[table, slots, counts], device=dev)
             width = int(counts.numpy().max())  # once per hierarchy
+            _check_index(n * width, coarse)
             cols = wp.empty(n * width, dtype=wp.int32, device=dev)
-            wp.launch(kernels.fill, dim=n, inputs=[Lc, radius, slots, table, width, cols], device=dev)
+            for row0 in range(0, n, chunk):  # the columns, in ascending order, from the flags again
+                rows = min(chunk, n - row0)
+                table.zero_()
+                wp.launch(kernels.product, dim=rows, device=dev,
+                          inputs=[T, Lf, Lc, r_width, r_rows, A.width, A.columns, radius, slots, row0, table, overflow])
+                wp.launch(kernels.fill, dim=rows, inputs=[Lc, radius, slots, table, row0, width, cols], device=dev)
+            del table
             self.matrices.append(SparseMatrix(n, width, cols, wp.zeros(n * width, dtype=sc, device=dev)))
+            _check_index(n_f * 2**dim, fine)
             keys = wp.empty(n_f * 2**dim, dtype=wp.int32, device=dev)
             p_vals = wp.empty(n_f * 2**dim, dtype=sc, device=dev)
-            wp.launch(kernels.prolongation_keys, dim=n_f, inputs=[T, Lf, Lc, radius, keys, p_vals], device=dev)
-            self.products.append(dict(Lf=Lf, Lc=Lc, radius=radius, slots=slots, table=table, r_width=r_width,
-                                      r_rows=r_rows, r_vals=r_vals, keys=keys, p_vals=p_vals, scale=T.scale))
+            wp.launch(kernels.prolongation_keys, dim=n_f, inputs=[T, Lf, Lc, keys, p_vals], device=dev)
+            self.products.append(dict(Lf=Lf, Lc=Lc, r_width=r_width, r_rows=r_rows, r_vals=r_vals, keys=keys,
+                                      p_vals=p_vals, scale=T.scale))
 
     def update(self) -> None:
         """Every matrix from the fine level's current operator: probe it, then R A P level by level."""
@@ -185,8 +201,7 @@ class GalerkinHierarchy:
         for A, C, pr, coarse in zip(self.matrices[:-1], self.matrices[1:], self.products, self.levels[1:]):
             wp.launch(kernels.numeric, dim=C.rows, device=dev,
                       inputs=[pr["Lf"], pr["Lc"], A.width, A.columns, A.values, pr["r_width"], pr["r_rows"], pr["r_vals"],
-                              pr["keys"], pr["p_vals"], pr["radius"], pr["slots"], pr["table"], C.width, C.values,
-                              pr["scale"]])
+                              pr["keys"], pr["p_vals"], C.width, C.columns, C.values, pr["scale"]])
 
     @property
     def entries_per_row(self) -> list[float]:
