@@ -25,6 +25,7 @@ import warp as wp
 
 from .._kernels import galerkin_kernels as GK
 from .._kernels.lattice import types
+from . import _tape as tape
 
 __all__ = ["SparseMatrix", "GalerkinHierarchy", "transfer_matrix"]
 
@@ -50,8 +51,6 @@ class SparseMatrix:
 
     def apply(self, x: wp.array, out: wp.array, *, alpha: float = 1.0, y: wp.array | None = None, beta: float = 0.0) -> None:
         """out = α A x + β y (device only: capturable)."""
-        from . import _tape as tape
-
         sc = self.values.dtype
         tape.launch(GK.sparse_kernels(sc).apply, dim=self.rows, device=self.values.device,
                     inputs=[self.width, self.columns, self.values, x, sc(alpha), out if y is None else y,
@@ -114,15 +113,14 @@ def fine_matrix(level) -> SparseMatrix:
     return SparseMatrix(n, width, cols, wp.zeros(n * width, dtype=sc, device=dev))
 
 
-def probe(level, matrix: SparseMatrix, colours: wp.array) -> None:
+def probe(level, matrix: SparseMatrix, colours: wp.array, e: wp.array, y: wp.array) -> None:
     """matrix.values = the entries of the level's matrix-free velocity block at its pattern: one
     application per colour (3^dim per component; ``colours``: each row's), each entry read where its
-    column has the colour."""
+    column has the colour; ``e``, ``y``: work vectors of the velocity size (y finite: β = 0 still reads it)."""
     system = level.system
     dim, dev, sc = system.dim, system.grid.device, system.grid.scalar
     kernels = GK.fine_kernels(dim, sc)
     n = system.velocity_size
-    e, y = wp.empty(n, dtype=sc, device=dev), wp.zeros(n, dtype=sc, device=dev)  # y: β = 0 still reads it
     for c in range(dim * 3**dim):
         wp.launch(kernels.probe_vector, dim=n, inputs=[colours, c, e], device=dev)
         level.system._launch(e, 0.0, -1.0, None, 0.0, y, velocity_only=True)  # y = A e (the V-cycle's apply_A)
@@ -140,6 +138,7 @@ class GalerkinHierarchy:
         dim, sc, dev = top.system.dim, top.system.grid.scalar, top.system.grid.device
         self.fine = fine_matrix(top)
         self.colours = wp.empty(top.system.velocity_size, dtype=wp.int32, device=dev)
+        self._work = (wp.zeros_like(top.x), wp.zeros_like(top.x))  # the probe's e and A e
         wp.launch(GK.fine_kernels(dim, sc).colours, dim=self.colours.shape[0], inputs=[_layout(top.system), self.colours],
                   device=dev)
         self.matrices = [self.fine]
@@ -196,7 +195,7 @@ class GalerkinHierarchy:
         """Every matrix from the fine level's current operator: probe it, then R A P level by level."""
         top = self.levels[0]
         dim, sc, dev = top.system.dim, top.system.grid.scalar, top.system.grid.device
-        probe(top, self.fine, self.colours)
+        probe(top, self.fine, self.colours, *self._work)
         kernels = GK.galerkin_kernels(dim, sc)
         for A, C, pr, coarse in zip(self.matrices[:-1], self.matrices[1:], self.products, self.levels[1:]):
             wp.launch(kernels.numeric, dim=C.rows, device=dev,
