@@ -127,7 +127,7 @@ def fine_kernels(dim: int, scalar: type) -> FineKernels:
     veci = types(dim, scalar)[1]
     Layout = layout_type(dim, scalar)
     _, decode, inside, encode, colour = layout_funcs(dim, scalar)
-    unknown = transfer_funcs(dim, scalar).unknown
+    unknown = transfer_funcs(dim, scalar)[3]
     width = stencil_width(dim)
 
     @wp.func

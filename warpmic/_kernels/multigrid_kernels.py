@@ -196,18 +196,13 @@ class GridTransferKernels(NamedTuple):
     restrict: wp.Kernel
 
 
-class TransferFuncs(NamedTuple):
-    """The device functions of one prolongation weight (shared by the transfer and Galerkin kernels)."""
-
-    weights: wp.Function  # (lattice, point) -> per-axis nodes i0, i1 and weights w0, w1
-    corner: wp.Function  # (i0, i1, w0, w1, c) -> corner c's node and weight
-    position: wp.Function  # (node, origin, h) -> its point
-    unknown: wp.Function  # (node, d, cells, open_hi) -> not a Dirichlet wall node of v_d
-
-
 @functools.cache
-def transfer_funcs(dim: int, scalar: type) -> TransferFuncs:
-    """Multilinear weights of a fine v_d node on the coarse lattice (ghost rules in the wall strips)."""
+def transfer_funcs(dim: int, scalar: type):
+    """Multilinear weights of a fine v_d node on the coarse lattice (ghost rules in the wall strips),
+    shared by the transfer and Galerkin kernels: (weights, corner, position, unknown) —
+    ``weights(lattice, point)`` the per-axis nodes i0, i1 and weights w0, w1, ``corner(i0, i1, w0, w1, c)``
+    corner c's node and weight, ``position(node, origin, h)`` its point, ``unknown(node, d, cells,
+    open_hi)`` whether it is not a Dirichlet wall node of v_d."""
     vec, veci, _, _, Lattice = types(dim, scalar)
     sample_weights = axis_funcs(scalar)[0]
     get = component_funcs(dim, scalar)[0]
@@ -253,7 +248,7 @@ def transfer_funcs(dim: int, scalar: type) -> TransferFuncs:
         nd = get(n, d)
         return nd != 0 and (nd != get(cells, d) or open_hi != 0)
 
-    return TransferFuncs(weights, corner, position, unknown)
+    return weights, corner, position, unknown
 
 
 @functools.cache
