@@ -20,6 +20,14 @@ P = [[Â, G], [0, Ŝ]] (p = Ŝ⁻¹ r_p, v = Â⁻¹ (r_u − G p)), for
 - ``velocity_cg``: the velocity block alone, CG on A v = b_u preconditioned by the production
   velocity solve, to rtol (the V-cycle's quality, without the Schur complement).
 
+Session 9 (Galerkin coarse levels): ``<coarse>_lumped`` / ``<coarse>_exact`` / ``<coarse>_cg`` with ``<coarse>``
+one of ``redisc`` / ``galerkin`` / ``galerkin1`` (:class:`NumpyCycle`: the production velocity solve in numpy with
+rediscretised, Galerkin R A P, or first-level-only Galerkin coarse operators), with the lumped Schur, the exact
+Schur, or as CG on the velocity block alone; ``--means sinkers8``: the 3D multi-sinker family at 1e6.
+
+    nice -n 10 python benchmarks/stokes_levers.py --sizes 16,24,32,40,48 --means staircase --levers redisc_lumped,galerkin_lumped,galerkin1_lumped
+    nice -n 10 python benchmarks/stokes_levers.py --sizes 64 --means staircase --levers galerkin_lumped,redisc_lumped --max-iterations 60
+
 A⁻¹ is the sparse LU (minimum degree on A + Aᵀ) up to ``--lu-max`` cells a side (24³: 5e7 factor
 entries, 34 s), above it CG with the production velocity solve to 1e-10 (``a_solve_cg``: its mean
 iterations).
