@@ -19,6 +19,8 @@ outside the clock):
 - ``multigrid_edge`` / ``multigrid_noedge``: with / without the stiff-edge blocks (``edge_blocks``,
   the default since session 8: exact 2 × 2 solves on the node pairs that a staircase's convex-corner
   stiff edges couple; :func:`warpmic.stokes.multigrid.stiff_edge_sets`);
+- ``multigrid_galerkin``: the default with Galerkin coarse operators R A P instead of rediscretised
+  ones (``coarse="galerkin"``, :mod:`warpmic.stokes.galerkin`; session 9);
 - ``direct``: scipy's sparse LU, where it fits (2D up to 256², 3D up to 24³), the reference for
   the velocity error ``err_v`` = max |v − v_direct| / max |v_direct| of each iterative row.
 
@@ -37,7 +39,8 @@ sinker count and method, a panel per dimension and size).
 sampled sphere of ``benchmarks/stokes.py`` and the volume-fraction smoothed one of
 ``benchmarks/sphere_reference.py``) with the default multigrid, iterations, seconds and sinking speed per
 size (about 2 minutes on an H100 to 256³, most of it the host-side volume fractions and coefficients).
-``--refresh-sizes``: the cost of a multigrid refresh in a Picard-like loop, ``reuse_setup`` off and on
+``--sphere-cost``: each sphere row also times a multigrid build, a refresh and one application
+(:func:`preconditioner_cost`). ``--refresh-sizes``: the cost of a multigrid refresh in a Picard-like loop, ``reuse_setup`` off and on
 (:func:`refresh_rows`).
 
 CPU default (2 cores, about 5 minutes): 2D 64² for 1-32 sinkers at Δη = 1, 1e2, 1e4, 1e6, 1e8
@@ -76,6 +79,7 @@ METHOD_OPTIONS = {
     "multigrid_lsc": dict(method="multigrid", schur="lsc", schur_cycles=4),  # BFBT scaled by diag A
     "multigrid_edge": dict(method="multigrid", edge_blocks=True),  # stiff-edge blocks (session 8; the default)
     "multigrid_noedge": dict(method="multigrid", edge_blocks=False),  # the session-7 default
+    "multigrid_galerkin": dict(method="multigrid", coarse="galerkin"),  # Galerkin coarse levels R A P (session 9)
     "direct": dict(method="direct"),
 }
 RADIUS = {2: 0.05, 3: 0.075}  # 6.4 cells at 128², 2.4 cells at 32³
@@ -174,6 +178,11 @@ def sphere_rows(args) -> list[dict]:
     option_sets = json.loads(args.sphere_options) if args.sphere_options else [{}]
     rows = []
     for options in option_sets:
+        warm = wm.Grid((8,) * 3, (1.0,) * 3, device=device, dtype=dtype)  # compile outside the timed solves
+        with warnings.catch_warnings():
+            warnings.simplefilter("ignore")
+            wm.solve_stokes(warm, method="multigrid", rtol=1e-3, viscosity=sphere_fields(warm, "staircase")[0],
+                            density=1.0, gravity=(0.0, 0.0, -1.0), **dict(dict(coarsest_size=50), **options))
         for mean in args.sphere_means.split(","):
             for n in (int(v) for v in args.sphere_sizes.split(",")):
                 grid = wm.Grid((n,) * 3, (1.0,) * 3, device=device, dtype=dtype)
@@ -191,13 +200,48 @@ def sphere_rows(args) -> list[dict]:
                         rows.append(row)
                         _print(row)
                         continue
+                    except (RuntimeError, ValueError) as error:  # a device allocation or an index range that does not fit (256³)
+                        row = dict(base, converged=False, iterations=-1, seconds=float("nan"), residual=float("nan"),
+                                   stop=f"error: {str(error)[:80]}")
+                        rows.append(row)
+                        _print(row)
+                        continue
                 history = np.array(sol.residuals)
                 reach = {f"it_{t:.0e}": int(np.argmax(history <= t)) if np.any(history <= t) else -1 for t in (1e-4, 1e-6)}
                 row = dict(base, converged=True, iterations=sol.iterations, seconds=sol.seconds, residual=sol.residual,
                            stop=sol.stop_reason, speed=sinking_speed(sol, phi_z), **reach)
+                if args.sphere_cost:
+                    row.update(preconditioner_cost(grid, viscosity, density, options))
                 rows.append(row)
                 _print(row)
     return rows
+
+
+def preconditioner_cost(grid, viscosity, density, options: dict, *, applications: int = 5) -> dict:
+    """Seconds of one multigrid refresh (the set-up a solve and a time step pay; the hierarchy built
+    and compiled before) and milliseconds per preconditioner application (synchronised), for
+    ``--sphere-cost``: which part of a solve the option changes."""
+    from warpmic.stokes.multigrid import MultigridPreconditioner, preconditioner_options
+    from warpmic.stokes.system import StokesSystem
+
+    system = StokesSystem(grid, viscosity, density=density, gravity=(0.0, 0.0, -1.0))
+    start = time.perf_counter()
+    pre = MultigridPreconditioner(system, **preconditioner_options(options))
+    wp.synchronize_device(grid.device)
+    build = time.perf_counter() - start
+    start = time.perf_counter()
+    pre.refresh()
+    wp.synchronize_device(grid.device)
+    refresh = time.perf_counter() - start
+    src, dst = system.zeros(), system.zeros()
+    src.assign(np.random.default_rng(0).standard_normal(system.size).astype(np.dtype(grid.dtype)))
+    pre.apply(src, dst)  # capture / record
+    wp.synchronize_device(grid.device)
+    start = time.perf_counter()
+    for _ in range(applications):
+        pre.apply(src, dst)
+    wp.synchronize_device(grid.device)
+    return dict(build_s=build, refresh_s=refresh, apply_ms=1e3 * (time.perf_counter() - start) / applications)
 
 
 def refresh_rows(args) -> list[dict]:
@@ -337,6 +381,8 @@ def main() -> None:
                         help='with --sphere-sizes: JSON list of multigrid option sets, e.g. \'[{}, {"eigen_iterations": 60}]\'')
     parser.add_argument("--sphere-means", default="staircase,harmonic",
                         help="with --sphere-sizes: staircase (sampled) and/or harmonic (volume-fraction smoothed) spheres")
+    parser.add_argument("--sphere-cost", action="store_true",
+                        help="with --sphere-sizes: also time one preconditioner build, refresh and application per row")
     parser.add_argument("--refresh-sizes", default=None,
                         help="instead: the refresh cost of a Picard-like loop at these 2D sizes, e.g. 32,64")
     parser.add_argument("--suffix", default="", help="appended to the result files' names")

@@ -69,6 +69,20 @@ iterates where there are no such pairs. On by default since session 8 (``edge_bl
 The growth without the pairs (23 at 32³ against 36 at 128³ on the GPU, where the staircase has
 none) is not theirs, so the bound is still not met.
 
+Galerkin coarse levels (option ``coarse="galerkin"``, session 9; :mod:`.galerkin`): every coarse
+velocity operator is A_{l+1} = R A_l P with this cycle's own transfers (R = (Π h_f/h_c) Pᵀ) instead
+of the rediscretisation with tent-averaged viscosities, the fine level staying matrix-free (its
+matrix, for the first product, probed from the operator). Same smoother, Chebyshev bounds (power
+iterations on D⁻¹A_c, D the diagonal of A_c), coarsest dense inverse, deflation and stiff-edge
+blocks (those two live on the fine level); the fused sweeps apply to the fine level only. Measured
+(staircase sphere at 1e6, rtol 1e-8, CPU): 16³ / 24³ / 32³ / 48³ / 64³ 16 / 17 / 19 / 21 / 25 iterations
+against 18 / 18 / 23 / 24 / 30 rediscretised (smoothed sphere 32³ / 48³ 24 → 19 / 24 → 21; multi-sinkers
+at 1e6, 8 bodies: 2D 64² 27 → 24, 2D 128² 32 → 28, 3D 16³ 30 → 28, 3D 32³ 24 → 24): fewer
+iterations on one body, the growth from 32³ to 64³ +6 against +7, still above the issue's 2 per
+doubling; a coarse matrix holds 115-170 entries a row (3D), so each cycle costs about twice the
+rediscretised one on the CPU (64³: 185 s against 111 s) and the option is not the default
+(benchmarks/results/README.md, "Session 9, Stokes").
+
 Schur options (``schur``, session 7): ``"lumped"`` (default) is the diagonal above; ``"wbfbt"`` and
 ``"lsc"`` are the BFBT approximation (Elman et al. 2006; Rudi, Stadler & Ghattas 2017)
 
@@ -145,6 +159,8 @@ _MEANS = ("arithmetic", "geometric", "harmonic", "maximum")  # the coarsen_kerne
 # Schur-complement approximations: the lumped SIMPLE diagonal (default), BFBT with w = √η_eff
 # (w-BFBT, Rudi et al. 2017) or w = diag A (scaled BFBT / LSC), at the velocity nodes
 SCHUR = ("lumped", "wbfbt", "lsc")
+# coarse velocity operators: rediscretised with coarsened viscosities (default), or Galerkin R A P (.galerkin)
+COARSE = ("rediscretised", "galerkin")
 
 
 def coarsen_viscosity(fine: StokesSystem, coarse: StokesSystem, *, mean: str = "arithmetic") -> None:
@@ -234,13 +250,44 @@ class _Level:
             self.lattices.append(lattice(grid, _COMPONENTS[d], ghost))
         self.dense = None
         self.fused = False  # residuals b − A x by the fused sweep (MultigridPreconditioner's ``fused``)
+        self.matrix = None  # a Galerkin level's operator (.galerkin.SparseMatrix), applied instead of the stencil
 
     def apply_A(self, x: wp.array, out: wp.array, *, alpha: float = 1.0, y: wp.array | None = None, beta: float = 0.0) -> None:
         """out = α A x + β y (A = velocity block)."""
+        if self.matrix is not None:
+            self.matrix.apply(x, out, alpha=alpha, y=y, beta=beta)
+            return
         if self.fused and alpha == -1.0 and beta == 1.0 and y is not None:
             fused_sweeps.residual(self.system, x, y, out)
             return
         self.system._launch(x, 0.0, -alpha, y, beta, out, velocity_only=True)
+
+
+def transfer(fine: _Level, coarse: _Level, *, restrict: bool) -> None:
+    """``restrict``: coarse.b += R fine.r, R = (Π h_f/h_c) Pᵀ; else fine.x += P coarse.x, P the
+    multilinear prolongation (:func:`~warpmic._kernels.multigrid_kernels.transfer_kernels`; device only: capturable)."""
+    grid, sc = fine.system.grid, fine.system.grid.scalar
+    prolong, restriction = MK.transfer_kernels(grid.dim, sc)
+    h = grid.vec(*grid.spacing)
+    if restrict:
+        fine_r = fine.system._velocity_views(fine.r)
+        coarse_b = coarse.system._velocity_views(coarse.b)
+        scale = float(np.prod([hf / hc for hf, hc in zip(grid.spacing, coarse.system.grid.spacing)]))
+    else:
+        fine_x = fine.system._velocity_views(fine.x)
+        coarse_x = coarse.system._velocity_views(coarse.x)
+    for d in range(grid.dim):
+        at = _COMPONENTS[d]
+        origin = grid.vec(*(o + f * hd for o, f, hd in zip(grid.origin, grid.offset(at), grid.spacing)))
+        open_hi = int(d == fine.system.open_axis)
+        if restrict:
+            tape.launch(restriction, dim=fine.system.shapes[d], device=grid.device,
+                        inputs=[fine_r[d], origin, h, d, fine.system.cells_v, sc(scale), coarse.lattices[d],
+                                coarse.system.cells_v, coarse_b[d], open_hi])
+        else:
+            tape.launch(prolong, dim=fine.system.shapes[d], device=grid.device,
+                        inputs=[coarse_x[d], coarse.lattices[d], coarse.system.cells_v, fine_x[d], origin, h, d,
+                                fine.system.cells_v, open_hi])
 
 
 def dense_inverse(A: np.ndarray) -> np.ndarray:
@@ -449,7 +496,9 @@ class MultigridPreconditioner:
     """V-cycle on the velocity block plus the Schur-complement pressure scaling (module doc).
 
     ``reuse_tolerance``: the relative viscosity change up to which ``refresh(reuse=True)`` keeps the
-    coarsest inverse and the deflation (:meth:`refresh`)."""
+    coarsest inverse and the deflation (:meth:`refresh`). ``coarse``: the coarse velocity operators,
+    ``"rediscretised"`` (default: each level's stencil with the coarsened viscosities) or
+    ``"galerkin"`` (R A P of the level above, :mod:`.galerkin`; module doc)."""
 
     schur = "lumped"  # class defaults, for subclasses that build their levels without this __init__
     schur_cycles = 4  # (the distributed preconditioner of warpmic.parallel)
@@ -460,6 +509,8 @@ class MultigridPreconditioner:
     _edge = None
     _edge_eta = None  # the viscosities of the last stiff-edge set-up (``reuse``)
     edge_setups = 0  # stiff-edge set-ups that found blocks (graphs holding none survive a refresh)
+    coarse = "rediscretised"
+    _galerkin = None  # the Galerkin coarse matrices (.galerkin.GalerkinHierarchy) with coarse="galerkin"
 
     def __init__(self, system: StokesSystem, *, smoothing_steps: int = 4, coarsest_size: int = 1500,
                  max_levels: int = 20, eigen_iterations: int = 20, viscosity_mean: str = "arithmetic",
@@ -467,7 +518,10 @@ class MultigridPreconditioner:
                  inner_iterations: int | None = None, smoothing_growth: int = 1, deflate: bool | str = "auto",
                  use_cuda_graph: bool = True, precision: str = "working", fused: bool = False,
                  reuse_tolerance: float = 0.1, schur: str = "lumped", schur_cycles: int = 4,
-                 schur_fssa: bool = True, edge_blocks: bool = True) -> None:
+                 schur_fssa: bool = True, edge_blocks: bool = True, coarse: str = "rediscretised") -> None:
+        if coarse not in COARSE:
+            raise ValueError(f"coarse must be one of {COARSE}, got {coarse!r}")
+        self.coarse = coarse
         self.schur_fssa = bool(schur_fssa)  # with FSSA on: the lumped Ŝ⁻¹ plus its translation mode (.fssa_schur)
         if edge_blocks not in (True, False):
             raise ValueError(f"edge_blocks must be True or False, got {edge_blocks!r}")
@@ -500,7 +554,7 @@ class MultigridPreconditioner:
                 self._system32, smoothing_steps=smoothing_steps, coarsest_size=coarsest_size, max_levels=max_levels,
                 eigen_iterations=eigen_iterations, viscosity_mean=viscosity_mean, cycle=cycle,
                 chebyshev_interval=chebyshev_interval, inner_iterations=1, smoothing_growth=smoothing_growth,
-                deflate=False, use_cuda_graph=False, fused=fused, schur_fssa=False, edge_blocks=False)
+                deflate=False, use_cuda_graph=False, fused=fused, schur_fssa=False, edge_blocks=False, coarse=coarse)
             max_levels = 1
         self.system = system
         self.reuse_tolerance = float(reuse_tolerance)
@@ -543,6 +597,14 @@ class MultigridPreconditioner:
         self.fused = bool(fused)  # fused sweeps (:mod:`.fused`): same values, fewer bytes per sweep
         for level in self.levels:
             level.fused = self.fused
+        self._galerkin = None
+        if self.coarse == "galerkin" and len(self.levels) > 1:
+            from .galerkin import GalerkinHierarchy
+
+            self._galerkin = GalerkinHierarchy(self.levels)  # the patterns; refresh() computes the values
+            for level, matrix in zip(self.levels[1:], self._galerkin.matrices[1:]):
+                level.matrix = matrix
+                level.fused = False  # (the fused sweeps are the stencil's)
         self.schur_inv = grid.zeros("centers")  # Ŝ⁻¹ at the cells (scaled continuity rows)
         self._bfbt = None  # w-BFBT (``schur``): the pressure multigrid and its buffers (:meth:`_bfbt_setup`)
         self.input = system.zeros()
@@ -622,11 +684,16 @@ class MultigridPreconditioner:
             coarsen_viscosity(fine.system, coarse.system, mean=self.viscosity_mean)
             coarsen_fssa(fine.system, coarse.system)
             coarse.system._fill_inv_diag(coarse.inv_diag)
+        if self._galerkin is not None:  # R A P on every coarse level, from the fine operator as it is now
+            self._galerkin.update()
+            for level in self.levels[1:]:
+                level.matrix.diagonal_inverse(level.inv_diag)
         coarsest = self.levels[-1]
         if self._cycle32 is None and coarsest.system.velocity_size <= 4 * self.coarsest_size:
             eta = {at: v.copy() for at, v in coarsest.system.eta_np.items()}  # a few thousand values
             if coarsest.dense is None or coarsest.system.fssa_enabled or self._stale(self._inverted_eta, eta, reuse):
-                A_inv = dense_inverse(velocity_block(coarsest.system).toarray()).astype(grid.dtype)
+                block = velocity_block(coarsest.system) if coarsest.matrix is None else coarsest.matrix.scipy()
+                A_inv = dense_inverse(block.toarray()).astype(grid.dtype)
                 if coarsest.dense is None:
                     coarsest.dense = wp.array(A_inv, dtype=grid.scalar, device=grid.device)
                 else:
@@ -946,7 +1013,7 @@ class MultigridPreconditioner:
         tape.launch(start, dim=n, inputs=[level.r, level.inv_diag, sc(1.0 / theta), level.d], device=dev)
         for _ in range(steps):
             rho_new = 1.0 / (2.0 * sigma - rho)
-            if self.fused:  # the two launches below in one (:mod:`.fused`)
+            if level.fused:  # the two launches below in one (:mod:`.fused`; not on a Galerkin level)
                 fused_sweeps.chebyshev_step(level, rho_new * rho, 2.0 * rho_new / delta)
                 rho = rho_new
                 continue
@@ -972,31 +1039,11 @@ class MultigridPreconditioner:
         level.apply_A(level.x, level.r, alpha=-1.0, y=level.b, beta=1.0)
         coarse = self.levels[index + 1]
         tape.run(coarse.b.zero_)
-        dim = grid.dim
-        prolong, restrict = MK.transfer_kernels(dim, sc)
-        fine_r = level.system._velocity_views(level.r)
-        fine_x = level.system._velocity_views(level.x)
-        coarse_b = coarse.system._velocity_views(coarse.b)
-        coarse_x = coarse.system._velocity_views(coarse.x)
-        cgrid = coarse.system.grid
-        scale = float(np.prod([hf / hc for hf, hc in zip(grid.spacing, cgrid.spacing)]))
-        for d in range(dim):
-            at = _COMPONENTS[d]
-            origin = grid.vec(*(o + f * h for o, f, h in zip(grid.origin, grid.offset(at), grid.spacing)))
-            h = grid.vec(*grid.spacing)
-            tape.launch(restrict, dim=level.system.shapes[d], device=grid.device,
-                      inputs=[fine_r[d], origin, h, d, level.system.cells_v, sc(scale), coarse.lattices[d], coarse.system.cells_v, coarse_b[d],
-                              int(d == level.system.open_axis)])
+        transfer(level, coarse, restrict=True)
         self._vcycle(index + 1)
         for _ in range(self.cycle_index - 1):  # W-cycle: more coarse cycles from the current correction
             self._vcycle(index + 1, zero_start=False)
-        for d in range(dim):
-            at = _COMPONENTS[d]
-            origin = grid.vec(*(o + f * h for o, f, h in zip(grid.origin, grid.offset(at), grid.spacing)))
-            h = grid.vec(*grid.spacing)
-            tape.launch(prolong, dim=level.system.shapes[d], device=grid.device,
-                      inputs=[coarse_x[d], coarse.lattices[d], coarse.system.cells_v, fine_x[d], origin, h, d, level.system.cells_v,
-                              int(d == level.system.open_axis)])
+        transfer(level, coarse, restrict=False)
         self._smooth(level, steps, False)
 
     def _apply_fixed(self) -> None:
@@ -1243,7 +1290,8 @@ def default_restart(size: int, itemsize: int, *, flexible: bool = False, budget_
 
 _PRECONDITIONER_OPTIONS = ("smoothing_steps", "coarsest_size", "viscosity_mean", "cycle", "chebyshev_interval",
                            "eigen_iterations", "inner_iterations", "smoothing_growth", "deflate", "use_cuda_graph",
-                           "precision", "fused", "reuse_tolerance", "schur", "schur_cycles", "schur_fssa", "edge_blocks")
+                           "precision", "fused", "reuse_tolerance", "schur", "schur_cycles", "schur_fssa", "edge_blocks",
+                           "coarse")
 
 
 def preconditioner_options(options: dict) -> dict:
