@@ -477,7 +477,20 @@ class _krylov_clock:
             self.module.fgmres = self.original
 
 
-def fssa_cost(device, *, quick: bool, sizes: list[int] | None = None, repeats: int = 3, precision: str = "working") -> None:
+COST_CASES = {  # key: (FSSA θ, StokesSystem.fssa_band, schur_fssa: the translation mode)
+    "plain": (None, "auto", True),
+    "fused": (0.5, "fused", True),  # session 8: the FSSA term fused into every operator launch
+    "band": (0.5, "auto", True),  # session 9 default: the term on its band (warpmic.stokes.system.FSSA_BAND_FRACTION)
+    "lumped": (0.5, "auto", False),  # the lumped Schur diagonal alone (before session 8)
+}
+
+
+def fssa_cost(device, *, quick: bool, sizes: list[int] | None = None, repeats: int = 3, precision: str = "working",
+              cases: tuple[str, ...] = ("plain", "fused", "band")) -> None:
+    """One solve per case and size (module doc), the cases interleaved so that a change of the shared machine's
+    load hits them alike; wall and process (CPU) time, fastest of ``repeats``, the load average beside them."""
+    import os
+
     sizes = sizes or ([32] if quick else [64, 128])
     rows = []
     for n in sizes:
@@ -486,59 +499,63 @@ def fssa_cost(device, *, quick: bool, sizes: list[int] | None = None, repeats: i
         eta = {at: wm.GridField.from_function(grid, viscosity, at=at) for at in ("centers", "nodes")}
         rho = {at: wm.GridField.from_function(grid, density, at=at) for at in ("vx", "vy")}
         krylov = _krylov_clock()
-        cases = {}
-        # the plain solve, FSSA θ = 0.5 as the solver does it (the lumped Schur diagonal and the FSSA
-        # translation mode, warpmic.stokes.fssa_schur), and FSSA with the lumped diagonal alone (before session 8)
-        for key, theta, mode in ((None, None, True), (0.5, 0.5, True), ("0.5 lumped", 0.5, False)):
+        runs = {}
+        for key in cases:
+            theta, band, mode = COST_CASES[key]
             fssa = None if theta is None else wm.FSSA(theta=theta, dt=wp.full(1, 10 * KYR, dtype=grid.scalar, device=device))
             solver = wm.StokesSolver(grid, gravity=(0.0, -10.0), bc={"bottom": "no_slip"}, method="multigrid", rtol=1e-8,
                                     precision=precision, schur_fssa=mode)
-            solver.solve(eta, density=rho, fssa=fssa)  # build the hierarchy, compile
-            cases[key] = (solver, fssa, [], [], [], [])
-        for _ in range(repeats):  # interleaved, so a change of the shared machine's load hits both alike
-            for theta, (solver, fssa, times, iterations, residuals, krylov_times) in cases.items():
+            solver.solve(eta, density=rho)  # build the system and the hierarchy, compile
+            solver.system.fssa_band = band
+            solver.solve(eta, density=rho, fssa=fssa)
+            runs[key] = (solver, fssa, {"times": [], "cpu": [], "krylov": [], "iterations": [], "residuals": []})
+        loads = [os.getloadavg()[0]]
+        for _ in range(repeats):
+            for key, (solver, fssa, record) in runs.items():
                 wp.synchronize_device(device)
                 krylov.seconds = 0.0
-                start = time.perf_counter()
+                start, cpu = time.perf_counter(), time.process_time()
                 solution = solver.solve(eta, density=rho, fssa=fssa)
                 wp.synchronize_device(device)
-                times.append(time.perf_counter() - start)
-                krylov_times.append(krylov.seconds)
-                iterations.append(solution.iterations)
-                residuals.append(float(solution.residual))
+                record["times"].append(time.perf_counter() - start)
+                record["cpu"].append(time.process_time() - cpu)
+                record["krylov"].append(krylov.seconds)
+                record["iterations"].append(solution.iterations)
+                record["residuals"].append(float(solution.residual))
+            loads.append(os.getloadavg()[0])
         krylov.restore()
-        for key, (solver, fssa, times, iterations, residuals, krylov_times) in cases.items():
-            theta = None if key is None else 0.5
-            rows.append({"cells": f"{n}x{n}", "fssa": theta or 0.0, "schur": "lumped+mode" if key == 0.5 else "lumped",
-                         "iterations": int(np.median(iterations)),
-                         "seconds": float(np.median(times)), "seconds_min": float(np.min(times)),
-                         "krylov_seconds_min": float(np.min(krylov_times)) if krylov.wrapped else None,
-                         "setup_seconds_min": float(np.min(np.array(times) - np.array(krylov_times))) if krylov.wrapped else None,
-                         "repeats": repeats, "residual": max(residuals)})
-            print(f"cost {rows[-1]['cells']} θ = {theta} ({rows[-1]['schur']}): {rows[-1]['iterations']} iterations, "
-                  f"{rows[-1]['seconds']:.3f} s")
-        plain, stabilised, lumped = rows[-3], rows[-2], rows[-1]
-        lumped["iterations_ratio"] = lumped["iterations"] / plain["iterations"]
-        lumped["seconds_min_ratio"] = lumped["seconds_min"] / plain["seconds_min"]
-        stabilised["iterations_ratio"] = stabilised["iterations"] / plain["iterations"]
-        stabilised["seconds_ratio"] = stabilised["seconds"] / plain["seconds"]
-        stabilised["seconds_min_ratio"] = stabilised["seconds_min"] / plain["seconds_min"]
-        stabilised["seconds_per_iteration_ratio"] = ((stabilised["seconds_min"] / stabilised["iterations"])
-                                                     / (plain["seconds_min"] / plain["iterations"]))
-        if krylov.wrapped:
-            stabilised["krylov_seconds_min_ratio"] = stabilised["krylov_seconds_min"] / plain["krylov_seconds_min"]
-            stabilised["krylov_seconds_per_iteration_ratio"] = (stabilised["krylov_seconds_min_ratio"]
-                                                                / stabilised["iterations_ratio"])
-            plain.update(krylov_seconds_min_ratio=1.0, krylov_seconds_per_iteration_ratio=1.0)
-        plain.update(iterations_ratio=1.0, seconds_ratio=1.0, seconds_min_ratio=1.0, seconds_per_iteration_ratio=1.0)
-        print(f"cost {plain['cells']}: FSSA iterations x{stabilised['iterations_ratio']:.2f} (lumped diagonal alone "
-              f"x{lumped['iterations_ratio']:.2f}), time x{stabilised['seconds_ratio']:.2f} "
-              f"(fastest of {repeats}: x{stabilised['seconds_min_ratio']:.2f}), "
-              f"time per iteration x{stabilised['seconds_per_iteration_ratio']:.3f}"
-              + (f"; the Krylov loop alone x{stabilised['krylov_seconds_min_ratio']:.2f} "
-                 f"(x{stabilised['krylov_seconds_per_iteration_ratio']:.3f} an iteration)" if krylov.wrapped else ""))
+        first = len(rows)
+        for key, (solver, fssa, record) in runs.items():
+            times, krylov_times = np.array(record["times"]), np.array(record["krylov"])
+            bands = [int(level.system.fssa[1].banded) for level in solver.preconditioner.levels] if fssa else []
+            rows.append({"cells": f"{n}x{n}", "case": key, "fssa": COST_CASES[key][0] or 0.0,
+                         "schur": "lumped+mode" if COST_CASES[key][2] and fssa else "lumped",
+                         "fssa_band": COST_CASES[key][1] if fssa else "", "banded_levels": "".join(map(str, bands)),
+                         "iterations": int(np.median(record["iterations"])),
+                         "seconds": float(np.median(times)), "seconds_min": float(times.min()),
+                         "cpu_seconds_min": float(np.min(record["cpu"])),
+                         "krylov_seconds_min": float(krylov_times.min()) if krylov.wrapped else None,
+                         "setup_seconds_min": float(np.min(times - krylov_times)) if krylov.wrapped else None,
+                         "repeats": repeats, "residual": max(record["residuals"]),
+                         "load_min": float(min(loads)), "load_max": float(max(loads))})
+        plain = next((row for row in rows[first:] if row["case"] == "plain"), None)
+        for row in rows[first:]:
+            if plain is None:
+                break
+            row["iterations_ratio"] = row["iterations"] / plain["iterations"]
+            for name in ("seconds", "seconds_min", "cpu_seconds_min", "krylov_seconds_min"):
+                if row.get(name) is not None:
+                    row[name + "_ratio"] = row[name] / plain[name]
+            if row.get("setup_seconds_min") is not None:
+                row["setup_seconds_extra"] = row["setup_seconds_min"] - plain["setup_seconds_min"]
+            print(f"cost {row['cells']} {row['case']:>6s}: {row['iterations']} iterations, fastest {row['seconds_min']:.3f} s "
+                  f"(x{row['seconds_min_ratio']:.3f}), CPU {row['cpu_seconds_min']:.3f} s (x{row['cpu_seconds_min_ratio']:.3f})"
+                  + (f", Krylov loop x{row['krylov_seconds_min_ratio']:.3f}, set-up {row['setup_seconds_extra']:+.3f} s"
+                     if krylov.wrapped else "") + f"; load {row['load_min']:.2f}-{row['load_max']:.2f}")
     meta = {**_common.metadata(device), "dtype": "float64", "part": "cost", "contrast": 1e6, "rtol": 1e-8, "precision": precision,
-            "multigrid": "StokesSolver(method='multigrid') defaults", "timing": "median and fastest of the repeats, after a warm-up solve"}
+            "multigrid": "StokesSolver(method='multigrid') defaults", "cases": {k: COST_CASES[k] for k in cases},
+            "timing": "median and fastest of the repeats (wall; cpu: process time), after a warm-up solve, cases interleaved",
+            "openblas_threads": os.environ.get("OPENBLAS_NUM_THREADS")}
     _common.write_table(_stem("cost" + ("" if sizes == [50] else "_" + "_".join(str(n) for n in sizes))
                                   + ("" if precision == "working" else "_" + precision), meta), rows, meta,
                         fieldnames=list(dict.fromkeys(k for row in rows for k in row)))
@@ -653,6 +670,8 @@ def main() -> None:
     parser.add_argument("--spectrum-size", type=int, default=None,
                         help="schur: the n x n grid of the assembled Schur spectra (default 32 if a size ≤ 48 is asked; 0: none)")
     parser.add_argument("--repeats", type=int, default=3, help="cost: timed solves per case (default 3)")
+    parser.add_argument("--cost-cases", nargs="+", choices=tuple(COST_CASES), default=None,
+                        help="cost: which solves (default plain fused band: without FSSA, the session-8 fused term, its band)")
     parser.add_argument("--cost-precision", choices=("working", "mixed"), default="working",
                         help="cost: the multigrid's precision (mixed: the V-cycle in float32; files named _mixed)")
     parser.add_argument("--stokes", default=None, help="case 2: the Stokes method (default multigrid on CUDA, direct on the CPU)")
@@ -669,7 +688,8 @@ def main() -> None:
     if "case2-summary" in parts:
         case2_summary(device)
     if "cost" in parts:
-        fssa_cost(device, quick=args.quick, sizes=args.cost_sizes, repeats=args.repeats, precision=args.cost_precision)
+        fssa_cost(device, quick=args.quick, sizes=args.cost_sizes, repeats=args.repeats, precision=args.cost_precision,
+                  cases=tuple(args.cost_cases or ("plain", "fused", "band")))
     if "schur" in parts:
         schur_study(device, quick=args.quick, sizes=args.cost_sizes, spectrum_size=args.spectrum_size)
     if "sailor" in parts:

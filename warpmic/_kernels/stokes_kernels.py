@@ -45,7 +45,11 @@ with ρ_d the density at the v_d nodes, ∂/∂x_d a central difference over the
 ∂/∂x_k (k ≠ d) a central difference along k (one-sided next to the walls), v̄_d = v_d(n) and v̄_k the
 mean of the four v_k nodes around n in the (d, k) plane (the ones the shear stencil reads). It is
 off (``FSSA.enabled == 0``) by default and then changes no bit of F. θ and Δt are 1-element device
-arrays, so a time loop changes them without a host sync.
+arrays, so a time loop changes them without a host sync. The FSSA band (``FSSA.banded``,
+:func:`fssa_band_kernels`): the interior term vanishes wherever the density its stencil reads is
+uniform, so it may be added by a second launch over the list of the nodes where it does not (the
+surface band and internal interfaces), the momentum kernel then skipping it; the same operator to
+rounding. The free-surface row's FSSA traction stays in the momentum kernel either way.
 
 Compressibility (elastic, ``Compressibility.enabled``; contract 6 of issue 12): the continuity row
 becomes ∇·v + β (P − P_old) = 0, β = 1/(K Δt) [1/(Pa s)] at the cell centres,
@@ -89,6 +93,7 @@ def fssa_type(dim: int, scalar: type):
     """FSSA data of one momentum component v_d, for the kernels (see module doc)."""
     array = wp.array(dtype=scalar, ndim=dim)
     flat = wp.array(dtype=scalar)
+    veci = wp.types.vector(dim, wp.int32)
 
     @wp.struct
     class FSSA:
@@ -97,6 +102,9 @@ def fssa_type(dim: int, scalar: type):
         dt: flat  # Δt, 1 element [s]
         gravity: scalar  # g_d [m/s²]
         enabled: int  # 0: no term (the operator of every other scene, bit for bit)
+        band: wp.array(dtype=veci)  # the interior v_d nodes whose term is non-zero (fssa_band_kernels)
+        band_count: wp.array(dtype=wp.int32)  # 1 element: the entries of ``band`` in use
+        banded: int  # 1: the momentum kernel leaves the interior term to the band launch (module doc)
 
     return FSSA
 
@@ -273,7 +281,7 @@ def fssa_funcs(dim: int, scalar: type, homogeneous: bool = False):
         """The stabilising part max(0, θ Δt g_d ∂ρ_d/∂x_d) of the term's diagonal (for smoothers)."""
         return wp.max(zero, fs.theta[0] * fs.dt[0] * fs.gravity * gradient(fs.density, n, d, d, cells, inv_h))
 
-    return term, diagonal
+    return term, diagonal, gradient
 
 
 @functools.cache
@@ -319,7 +327,7 @@ def momentum_kernel(dim: int, scalar: type, d: int, homogeneous: bool = False):
         if wp.static(dim == 3):
             f += (shear_stress(xd, bc, xb, dir_b, eta_b, w, shift(n, b, 1), d, b, a, b, cells, inv_h)
                   - shear_stress(xd, bc, xb, dir_b, eta_b, w, n, d, b, a, b, cells, inv_h)) * inv_h[b]
-        if fs.enabled != 0:
+        if fs.enabled != 0 and fs.banded == 0:  # banded: added by the band launch (fssa_band_kernels)
             f -= fssa_term(xd, xa, xb, dir_a, dir_b, fs, w, n, d, a, b, cells, inv_h)
         if wp.static(homogeneous):
             return f
@@ -514,3 +522,92 @@ for _dim in DIMS:
         copy_wall_kernel(_dim, _scalar)
 for _scalar in SCALARS:
     vector_kernels(_scalar)
+
+
+class FSSABandKernels(NamedTuple):
+    """The sparse FSSA term of one momentum component (module doc, "the FSSA band")."""
+
+    mark: wp.Kernel
+    add: wp.Kernel
+
+
+@functools.cache
+def fssa_band_kernels(dim: int, scalar: type, d: int) -> FSSABandKernels:
+    """The FSSA band of component d: the interior v_d nodes at which some ∂ρ_d/∂x_k of the term's stencil
+    is non-zero, and the term added there alone.
+
+    θΔt g_d Σ_k v̄_k ∂ρ_d/∂x_k vanishes (exactly: every factor ∂ρ_d/∂x_k is a difference of equal
+    values times 1/h) wherever the density the stencil reads is uniform, so away from the surface
+    and the internal density interfaces the fused term of :func:`momentum_kernel` adds zeros. With
+    ``FSSA.banded`` = 1 the momentum kernel skips it and ``add`` applies it on the ``band`` list
+    only: out[n] −= α θΔt g_d Σ_k v̄_k ∂ρ_d/∂x_k(n), the same value to rounding (one addition
+    more). ``mark`` (launched over the v_d lattice, ``band_count`` zeroed before) appends each band
+    node with an atomic counter; the count may exceed the list's length (the host then enlarges
+    the list and marks again), and the order of the list (atomic, on CUDA not deterministic) does
+    not matter: each entry writes its own row. ``add`` is launched over the list's length and reads
+    the count on the device, so a captured graph replays with a new band of the same capacity.
+    """
+    _, veci, _, _, _ = types(dim, scalar)
+    array = wp.array(dtype=scalar, ndim=dim)
+    FSSA = fssa_type(dim, scalar)
+    read, _ = index_funcs(dim, scalar)
+    term, _, gradient = fssa_funcs(dim, scalar)
+    vec = types(dim, scalar)[0]
+    a, b = tangential_axes(dim, d)
+    zero = scalar(0.0)
+
+    @wp.func
+    def sees(rho: array, n: veci, cells: veci, inv_h: vec) -> int:
+        """1 where the interior row n carries a non-zero FSSA coefficient (the gradients of ``term``)."""
+        if n[d] == 0 or n[d] >= cells[d]:  # wall and free-surface rows: the momentum kernel's own
+            return 0
+        hit = int(0)
+        for k in range(wp.static(dim)):
+            if gradient(rho, n, k, d, cells, inv_h) != zero:
+                hit = 1
+        return hit
+
+    @wp.func
+    def write(out: array, n: veci, value: scalar):
+        if wp.static(dim == 2):
+            out[n[0], n[1]] = value
+        else:
+            out[n[0], n[1], n[2]] = value
+
+    @wp.func
+    def append(fs: FSSA, n: veci, cells: veci, inv_h: vec):
+        if sees(fs.density, n, cells, inv_h) != 0:
+            slot = wp.atomic_add(fs.band_count, 0, 1)
+            if slot < fs.band.shape[0]:
+                fs.band[slot] = n
+
+    @wp.kernel(module="unique", enable_backward=False)
+    def add(xd: array, xa: array, xb: array, dir_a: array, dir_b: array, fs: FSSA, w: scalar, cells: veci, inv_h: vec,
+            alpha: scalar, out: array):
+        t = wp.tid()
+        if t >= fs.band_count[0]:
+            return
+        n = fs.band[t]
+        write(out, n, read(out, n) - alpha * term(xd, xa, xb, dir_a, dir_b, fs, w, n, d, a, b, cells, inv_h))
+
+    if dim == 2:
+
+        @wp.kernel(module="unique", enable_backward=False)
+        def mark2(fs: FSSA, cells: veci, inv_h: vec):
+            i, j = wp.tid()
+            append(fs, veci(i, j), cells, inv_h)
+
+        return FSSABandKernels(mark2, add)
+
+    @wp.kernel(module="unique", enable_backward=False)
+    def mark3(fs: FSSA, cells: veci, inv_h: vec):
+        i, j, k = wp.tid()
+        append(fs, veci(i, j, k), cells, inv_h)
+
+    return FSSABandKernels(mark3, add)
+
+
+for _dim in DIMS:
+    for _scalar in SCALARS:
+        for _d in range(_dim):
+            fssa_band_kernels(_dim, _scalar, _d)

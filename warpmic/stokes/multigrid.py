@@ -186,7 +186,8 @@ def fssa_target(source: StokesSystem, target: StokesSystem, d: int) -> wp.array 
 def coarsen_fssa(fine: StokesSystem, coarse: StokesSystem) -> None:
     """The restricted FSSA term on a coarse level: the density at each v_d location coarsened like
     the viscosity (tent-weighted arithmetic mean, on the device), the same θ, Δt (the fine level's
-    device arrays, shared) and gravity; off where the fine level has it off."""
+    device arrays, shared) and gravity; off where the fine level has it off. Its FSSA band
+    (:meth:`StokesSystem.update_fssa_band`) from the coarse density, with the fine level's ``fssa_band`` choice."""
     fg, cg = fine.grid, coarse.grid
     veci = wp.types.vector(fg.dim, wp.int32)
     kernel = MK.coarsen_kernel(fg.dim, fg.scalar)
@@ -200,6 +201,8 @@ def coarsen_fssa(fine: StokesSystem, coarse: StokesSystem) -> None:
                   inputs=[fine.fssa_density[d], x0, fg.vec(*fg.spacing), veci(*fg.shape(at)), X0, cg.vec(*cg.spacing),
                           0, coarse.fssa_density[d]])
         c.density, c.theta, c.dt, c.gravity, c.enabled = coarse.fssa_density[d], f.theta, f.dt, f.gravity, 1
+    coarse.fssa_band = fine.fssa_band  # the band of the coarse density, or the fused term, as on the fine level
+    coarse.update_fssa_band()
 
 
 def homogeneous_bc(system: StokesSystem) -> dict[str, str]:
@@ -660,6 +663,7 @@ class MultigridPreconditioner:
         # V-cycle PCG for u = −A⁻¹Gz uses them
         self._tape = None  # the recorded launches carry this refresh's Chebyshev coefficients
         baked = (self.deflation_setups, self._deflation is None, self._fssa_mode is None,
+                 tuple(level.system.fssa_band_key() for level in self.levels),  # FSSA band lists (their launch sizes)
                  self.edge_setups, self._edge is None)
         if not self._device_coefficients or baked != self._baked:  # graphs holding these launches: captured again
             self._graph = None

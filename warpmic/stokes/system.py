@@ -59,7 +59,18 @@ from . import _tape as tape
 from ..grid import Grid, GridField
 from ..velocity import SIDES
 
-__all__ = ["StokesSystem", "FSSA", "Compressibility", "shear_location", "parse_bc"]
+__all__ = ["StokesSystem", "FSSA", "Compressibility", "shear_location", "parse_bc", "FSSA_BAND_FRACTION",
+           "FSSA_BAND_OVERHEAD"]
+
+FSSA_BAND_FRACTION = 0.4
+FSSA_BAND_OVERHEAD = 256
+"""``fssa_band="auto"`` (:meth:`StokesSystem.update_fssa_band`) applies the FSSA term of component d by its
+band launch where the band holds at most ``FSSA_BAND_FRACTION · N_d − FSSA_BAND_OVERHEAD`` of the N_d
+v_d nodes, else fused into the operator kernel (e.g. ρ(T) varying everywhere in thermal convection, or
+a coarse level whose restricted interface is a few cells wide). From the CPU's costs (warp 1.19, float64,
+2D; drunken-sailor hierarchies at 64²-192² and a density varying everywhere): the fused term adds ~7 ns
+per v_d node, the band launch ~15 ns per band node and ~3.5 µs per launch, so the band pays below
+~0.45 N_d − 230 nodes."""
 
 _AXES = "xyz"
 _COMPONENTS = ("vx", "vy", "vz")
@@ -578,10 +589,17 @@ class StokesSystem:
         self.fssa_dt = wp.zeros(1, dtype=sc, device=dev)
         self.fssa_density: list[wp.array | None] = [None] * dim  # ρ_d at the v_d nodes, allocated when used
         self.fssa = []
+        veci = wp.types.vector(dim, wp.int32)
         for d in range(dim):
             f = FS()
             f.density, f.theta, f.dt, f.gravity, f.enabled = self.dummy, self.fssa_theta, self.fssa_dt, sc(0.0), 0
+            f.band, f.band_count, f.banded = wp.zeros(1, dtype=veci, device=dev), wp.zeros(1, dtype=wp.int32, device=dev), 0
             self.fssa.append(f)
+        self.fssa_band = "auto"
+        """How the FSSA term is applied (:meth:`set_fssa`): ``"auto"`` (default) by the band list where the band
+        is small enough to pay (:data:`FSSA_BAND_FRACTION`), else fused into the operator kernel; ``"band"``
+        or ``"fused"`` always. Set before :meth:`set_fssa` (the multigrid's coarse levels follow the
+        finest system's choice at each refresh)."""
         self.compressibility = K.compressibility_type(dim, sc)()  # off until set_compressibility
         self.compressibility.beta, self.compressibility.p_old, self.compressibility.enabled = self.dummy, self.dummy, 0
 
@@ -638,8 +656,40 @@ class StokesSystem:
             else:
                 target.fill_(float(rho[at]))
             f.density, f.gravity, f.enabled = target, sc(g[d]), 1
+        self.update_fssa_band()
         if hasattr(self, "_inv_diag"):
             self._fill_inv_diag(self._inv_diag)
+
+    def update_fssa_band(self) -> None:
+        """The FSSA band of each component with the term on, from its density (module doc; kernels
+        :func:`~warpmic._kernels.stokes_kernels.fssa_band_kernels`): the interior v_d nodes whose term
+        does not vanish, marked on the device, and whether the operator uses it (:attr:`fssa_band`).
+        One host read per component (the band's length sizes its launch); the list grows (by a
+        quarter more than needed) only when the band outgrows it, so a captured graph stays valid while
+        the band moves within it. Called by :meth:`set_fssa` and, for coarse levels, by
+        :func:`~warpmic.stokes.multigrid.coarsen_fssa`."""
+        if self.fssa_band not in ("auto", "band", "fused"):
+            raise ValueError(f"fssa_band must be 'auto', 'band' or 'fused', got {self.fssa_band!r}")
+        dev = self.grid.device
+        for d in range(self.dim):
+            f = self.fssa[d]
+            if not f.enabled or self.fssa_band == "fused":
+                f.banded = 0
+                continue
+            mark = K.fssa_band_kernels(self.dim, self.grid.scalar, d).mark
+            while True:
+                f.band_count.zero_()
+                wp.launch(mark, dim=self.shapes[d], inputs=[f, self.cells_v, self.inv_h_v], device=dev)
+                count = int(f.band_count.numpy()[0])
+                if count <= f.band.shape[0]:
+                    break
+                f.band = wp.zeros(min(count + count // 4 + 16, self.sizes[d]), dtype=f.band.dtype, device=dev)
+            f.banded = int(self.fssa_band == "band" or count <= FSSA_BAND_FRACTION * self.sizes[d] - FSSA_BAND_OVERHEAD)
+
+    def fssa_band_key(self) -> tuple:
+        """What a captured band launch bakes in besides device arrays written in place: per component
+        whether it is used and the list (address, length)."""
+        return tuple((f.enabled, f.banded, f.band.ptr, f.band.shape[0]) for f in self.fssa)
 
     def clear_fssa(self) -> None:
         """Switch the FSSA term off (the operator is then bit for bit the plain one)."""
@@ -718,6 +768,15 @@ class StokesSystem:
                 ],
                 device=grid.device,
             )
+            f = self.fssa[d]
+            if f.enabled and f.banded:  # the FSSA term on its band (the momentum kernel skipped it)
+                tape.launch(
+                    K.fssa_band_kernels(dim, sc, d).add, dim=f.band.shape[0],
+                    inputs=[xs[d], xs[a], xs[b] if b >= 0 else self.dummy, self.dirichlet[a],
+                            self.dirichlet[b] if b >= 0 else self.dummy, f, sc(w), self.cells_v, self.inv_h_v,
+                            sc(alpha), outs[d]],
+                    device=grid.device,
+                )
         if velocity_only:
             return
         tape.launch(
