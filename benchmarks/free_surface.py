@@ -482,6 +482,7 @@ COST_CASES = {  # key: (FSSA θ, StokesSystem.fssa_band, schur_fssa: the transla
     "fused": (0.5, "fused", True),  # session 8: the FSSA term fused into every operator launch
     "band": (0.5, "auto", True),  # session 9 default: the term on its band (warpmic.stokes.system.FSSA_BAND_FRACTION)
     "lumped": (0.5, "auto", False),  # the lumped Schur diagonal alone (before session 8)
+    "reuse": (0.5, "auto", "reuse"),  # the band, the translation mode kept across refreshes (schur_fssa="reuse")
 }
 
 
@@ -557,7 +558,95 @@ def fssa_cost(device, *, quick: bool, sizes: list[int] | None = None, repeats: i
             "timing": "median and fastest of the repeats (wall; cpu: process time), after a warm-up solve, cases interleaved",
             "openblas_threads": os.environ.get("OPENBLAS_NUM_THREADS")}
     _common.write_table(_stem("cost" + ("" if sizes == [50] else "_" + "_".join(str(n) for n in sizes))
-                                  + ("" if precision == "working" else "_" + precision), meta), rows, meta,
+                                  + ("" if precision == "working" else "_" + precision) + "_s9", meta), rows, meta,
+                        fieldnames=list(dict.fromkeys(k for row in rows for k in row)))
+
+
+def fssa_cost_loop(device, *, quick: bool, sizes: list[int] | None = None, steps: int = 10,
+                   cases: tuple[str, ...] = ("plain", "fused", "band")) -> None:
+    """The Stokes solves of the drunken sailor's own time loop (``examples/drunken_sailor.py``'s model, FSSA
+    θ = 0.5, sticky air 1e16, dt = 10 kyr, multigrid, n × 6n/5 cells, run by ``wm.Simulation``) for ``steps``
+    steps after a first (compile, hierarchy). The model's solver (case ``band``, the default) is wrapped so that
+    each of its solves is repeated, with the same coefficients and warm-start guess, by a solver per other case of
+    :data:`COST_CASES` (``plain``: the same solve without FSSA; dt = 10 kyr without FSSA is the unstable case, so
+    a run of its own would not share the flow); the order of the cases rotates from step to step. Wall and
+    process time of each solve (set-up included), FGMRES iterations per step."""
+    import os
+
+    scene = _common.load_scene("drunken_sailor")
+    sizes = sizes or ([32] if quick else [64, 128])
+    rows = []
+    for n in sizes:
+        model = scene.build(n, device=device, dt=10 * KYR, fssa=0.5, stokes={"method": "multigrid"})
+        sim = wm.Simulation(model, stop_iteration=steps + 1, units=wm.Units.geological())
+        sim.step()  # compile, build the model's solver
+        own = model._stokes_solver
+        solvers = {}
+        for key in cases:
+            theta, band, mode = COST_CASES[key]
+            solver = own if key == "band" else wm.StokesSolver(model.grid, gravity=model.gravity, bc=model.bc,
+                                                                 method="multigrid", schur_fssa=mode)
+            solvers[key] = (solver, theta is not None, band)
+        records = {key: {"wall": [], "cpu": [], "iterations": []} for key in cases}
+        original = own.solve
+        turn = [0]
+
+        def solve(viscosity, **kwargs):
+            order = list(solvers)
+            order = order[turn[0] % len(order):] + order[:turn[0] % len(order)]
+            turn[0] += 1
+            result = None
+            for key in order:
+                solver, stabilised, band = solvers[key]
+                arguments = dict(kwargs) if stabilised else {k: v for k, v in kwargs.items() if k != "fssa"}
+                run = original if solver is own else solver.solve
+                wp.synchronize_device(device)
+                start, cpu = time.perf_counter(), time.process_time()
+                solution = run(viscosity, **arguments)
+                wp.synchronize_device(device)
+                if records[key] is not None:
+                    records[key]["wall"].append(time.perf_counter() - start)
+                    records[key]["cpu"].append(time.process_time() - cpu)
+                    records[key]["iterations"].append(int(solution.iterations))
+                if solver.system is not None and solver.system.fssa_band != band:
+                    solver.system.fssa_band = band  # from its next solve on (the first built the system)
+                if solver is own:
+                    result = solution
+            return result
+
+        own.solve = solve
+        saved = records
+        records = {key: None for key in cases}  # the first wrapped step builds the other solvers: not timed
+        sim.step()
+        records = saved
+        loads = [os.getloadavg()[0]]
+        for _ in range(steps):
+            sim.step()
+            loads.append(os.getloadavg()[0])
+        own.solve = original
+        first = len(rows)
+        for key, record in records.items():
+            rows.append({"cells": "x".join(str(c) for c in model.grid.cells), "case": key,
+                         "fssa": COST_CASES[key][0] or 0.0, "steps": steps,
+                         "iterations": int(np.sum(record["iterations"])),
+                         "iterations_per_step": " ".join(map(str, record["iterations"])),
+                         "stokes_seconds": float(np.sum(record["wall"])), "stokes_cpu_seconds": float(np.sum(record["cpu"])),
+                         "load_min": float(min(loads)), "load_max": float(max(loads))})
+        plain = next((row for row in rows[first:] if row["case"] == "plain"), None)
+        for row in rows[first:]:
+            if plain is not None:
+                for name in ("iterations", "stokes_seconds", "stokes_cpu_seconds"):
+                    row[name + "_ratio"] = row[name] / plain[name]
+            print(f"loop {row['cells']} {row['case']:>6s}: {steps} steps, {row['iterations']} iterations "
+                  f"({row['iterations_per_step']}), Stokes {row['stokes_seconds']:.2f} s, CPU {row['stokes_cpu_seconds']:.2f} s"
+                  + (f" (x{row['stokes_seconds_ratio']:.3f}, CPU x{row['stokes_cpu_seconds_ratio']:.3f})" if plain else "")
+                  + f"; load {row['load_min']:.2f}-{row['load_max']:.2f}")
+    meta = {**_common.metadata(device), "dtype": "float64", "part": "cost-loop", "steps": steps, "dt_kyr": 10,
+            "cases": {k: COST_CASES[k] for k in cases}, "scene": "examples/drunken_sailor.py build(n), FSSA 0.5, multigrid",
+            "timing": "each solve of the model's step repeated per case with the same arguments (wall, synchronised; "
+                      "cpu: process time), after a first step, the order rotating",
+            "openblas_threads": os.environ.get("OPENBLAS_NUM_THREADS")}
+    _common.write_table(_stem("cost_loop_" + "_".join(str(n) for n in sizes) + "_s9", meta), rows, meta,
                         fieldnames=list(dict.fromkeys(k for row in rows for k in row)))
 
 
@@ -648,7 +737,7 @@ def main() -> None:
     parser = argparse.ArgumentParser(description=__doc__.split("\n\n")[0])
     parser.add_argument("--device", default="cpu")
     parser.add_argument("--quick", action="store_true", help="small grids, short runs (CPU-sized)")
-    parser.add_argument("--part", choices=("sailor", "relaxation", "cost", "schur", "case2", "case2-summary", "modes", "modes-report"),
+    parser.add_argument("--part", choices=("sailor", "relaxation", "cost", "cost-loop", "schur", "case2", "case2-summary", "modes", "modes-report"),
                         action="append",
                         help="which part (repeatable; default all)")
     parser.add_argument("--until", type=float, default=None, help="drunken sailor: model time [Myr] of the 10 kyr cases")
@@ -672,6 +761,7 @@ def main() -> None:
     parser.add_argument("--repeats", type=int, default=3, help="cost: timed solves per case (default 3)")
     parser.add_argument("--cost-cases", nargs="+", choices=tuple(COST_CASES), default=None,
                         help="cost: which solves (default plain fused band: without FSSA, the session-8 fused term, its band)")
+    parser.add_argument("--cost-steps", type=int, default=10, help="cost-loop: timed steps (default 10)")
     parser.add_argument("--cost-precision", choices=("working", "mixed"), default="working",
                         help="cost: the multigrid's precision (mixed: the V-cycle in float32; files named _mixed)")
     parser.add_argument("--stokes", default=None, help="case 2: the Stokes method (default multigrid on CUDA, direct on the CPU)")
@@ -690,6 +780,9 @@ def main() -> None:
     if "cost" in parts:
         fssa_cost(device, quick=args.quick, sizes=args.cost_sizes, repeats=args.repeats, precision=args.cost_precision,
                   cases=tuple(args.cost_cases or ("plain", "fused", "band")))
+    if "cost-loop" in parts:
+        fssa_cost_loop(device, quick=args.quick, sizes=args.cost_sizes, steps=args.cost_steps,
+                       cases=tuple(args.cost_cases or ("plain", "fused", "band")))
     if "schur" in parts:
         schur_study(device, quick=args.quick, sizes=args.cost_sizes, spectrum_size=args.spectrum_size)
     if "sailor" in parts:

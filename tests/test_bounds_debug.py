@@ -92,8 +92,17 @@ STOKES_SCRIPT = textwrap.dedent(
         # FSSA: gradients next to the walls, the four v_k around each node, coarse levels
         wm.StokesSolver(grid, method="multigrid", coarsest_size=20, rtol=1e-3).solve(
             eta, density=lambda *x: x[-1] ** 2, fssa=wm.FSSA(theta=0.5, dt=0.1))
-        # the free-surface wall (open rows, transfers, Schur faces) with FSSA, and the surface markers
+        # the FSSA band (session 9): marked next to every wall, the term added over the list, every level
+        import numpy as np
         top = "top" if len(cells) == 2 else "front"
+        for walls in ({}, {top: "free_surface"}):
+            banded = wm.StokesSolver(grid, method="multigrid", coarsest_size=20, rtol=1e-3, bc=walls)
+            banded.solve(eta, density=1.0)
+            banded.system.fssa_band = "band"
+            banded.solve(eta, density=lambda *x: np.where(x[-1] > 0.6, 0.0, 1.0 + (x[0] > 0.5)),
+                         fssa=wm.FSSA(theta=0.5, dt=0.1))
+            assert banded.system.fssa[len(cells) - 1].banded == 1
+        # the free-surface wall (open rows, transfers, Schur faces) with FSSA, and the surface markers
         free = wm.StokesSolver(grid, method="multigrid", coarsest_size=20, rtol=1e-3, bc={top: "free_surface"})
         flow = free.solve(eta, density=lambda *x: 1.0 + x[0], fssa=wm.FSSA(theta=0.5, dt=0.1))
         wm.StokesSolver(grid, method="multigrid", coarsest_size=20, rtol=1e-3, bc={top: "free_surface"}, fused=True).solve(

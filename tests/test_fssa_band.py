@@ -132,3 +132,64 @@ def test_multigrid_with_the_band_solves_as_the_fused_term(device):
     assert abs(solved["band"][0] - solved["fused"][0]) <= 1
     scale = np.abs(solved["fused"][1]).max()
     assert np.abs(solved["band"][1] - solved["fused"][1]).max() <= 1e-5 * scale
+
+
+def test_translation_mode_is_kept_under_reuse_and_recomputed_beyond_the_tolerance(device):
+    # refresh(reuse=True) (solve(reuse_setup=True)) keeps z, u and E of the FSSA translation mode while θΔt,
+    # the cell density and η moved by at most reuse_tolerance (0.1) since their set-up; beyond it, or without
+    # reuse, they are computed again. A kept mode preconditions only: the solution meets the tolerance.
+    grid = wm.Grid(cells=(16, 20), extent=(500e3, 600e3), device=device)
+    interface = lambda x: 400e3 + 5e3 * np.cos(2 * np.pi * x / 500e3)  # noqa: E731
+    rho = lambda x, y: np.where(y > 500e3, 0.0, np.where(y > interface(x), 3300.0, 3200.0))  # noqa: E731
+    eta = lambda x, y: np.where(y > 500e3, 1e18, np.where(y > interface(x), 1e21, 1e20))  # noqa: E731
+    dt = wp.full(1, 1e4 * YEAR, dtype=grid.scalar, device=device)
+    fssa = wm.FSSA(theta=0.5, dt=dt)
+    solver = wm.StokesSolver(grid, gravity=(0.0, -10.0), bc={"bottom": "no_slip"}, method="multigrid", rtol=1e-8,
+                             coarsest_size=100)
+    cold = solver.solve(eta, density=rho, fssa=fssa)
+    mode = solver.preconditioner._fssa_mode
+    assert mode.setups == 1
+    energy = mode.energy
+    steps = [  # (what changes, reuse_setup, set-ups after)
+        (lambda: None, True, 1),  # nothing: kept
+        (lambda: dt.fill_(1.05e4 * YEAR), True, 1),  # θΔt by 5 %: kept
+        (lambda: dt.fill_(1.3e4 * YEAR), True, 2),  # by 30 % (against the set-up's): recomputed
+        (lambda: None, False, 3),  # no reuse: recomputed
+    ]
+    for change, reuse, setups in steps:
+        change()
+        solution = solver.solve(eta, density=rho, fssa=fssa, reuse_setup=reuse)
+        assert mode.setups == setups, (setups, mode.setups)
+        assert solution.residual <= 1e-8 * 1.01
+    assert solution.iterations <= cold.iterations + 2
+    assert mode.energy != energy  # computed for the new θΔt
+    # the density: the lid 3300 → 3400 kg/m³ (3 % of the largest z) kept, → 4000 (21 %) recomputed
+    for lid, setups in ((3400.0, 3), (4000.0, 4)):
+        heavier = lambda x, y, lid=lid: np.where(y > 500e3, 0.0, np.where(y > interface(x), lid, 3200.0))  # noqa: E731
+        solver.solve(eta, density=heavier, fssa=fssa, reuse_setup=True)
+        assert mode.setups == setups, (lid, mode.setups)
+    # the viscosity: the mantle 1e20 → 1.05e20 kept, → 2e20 recomputed
+    heavier = lambda x, y: np.where(y > 500e3, 0.0, np.where(y > interface(x), 4000.0, 3200.0))  # noqa: E731
+    for mantle, setups in ((1.05e20, 4), (2e20, 5)):
+        softer = lambda x, y, m=mantle: np.where(y > 500e3, 1e18, np.where(y > interface(x), 1e21, m))  # noqa: E731
+        solver.solve(softer, density=heavier, fssa=fssa, reuse_setup=True)
+        assert mode.setups == setups, (mantle, mode.setups)
+
+
+def test_schur_fssa_reuse_keeps_the_mode_across_time_steps(device):
+    # schur_fssa="reuse": the mode is kept across refreshes without reuse_setup (a time loop's), within the
+    # tolerance; a bad option value is refused
+    grid = wm.Grid(cells=(16, 20), extent=(500e3, 600e3), device=device)
+    rho = lambda x, y: np.where(y > 500e3, 0.0, np.where(y > 400e3, 3300.0, 3200.0))  # noqa: E731
+    eta = lambda x, y: np.where(y > 500e3, 1e18, np.where(y > 400e3, 1e21, 1e20))  # noqa: E731
+    dt = wp.full(1, 1e4 * YEAR, dtype=grid.scalar, device=device)
+    fssa = wm.FSSA(theta=0.5, dt=dt)
+    solver = wm.StokesSolver(grid, gravity=(0.0, -10.0), bc={"bottom": "no_slip"}, method="multigrid", rtol=1e-8,
+                             coarsest_size=100, schur_fssa="reuse")
+    for value, setups in ((1e4, 1), (1e4, 1), (1.02e4, 1), (2e4, 2)):
+        dt.fill_(value * YEAR)
+        solution = solver.solve(eta, density=rho, fssa=fssa)
+        assert solver.preconditioner._fssa_mode.setups == setups
+        assert solution.residual <= 1e-8 * 1.01
+    with pytest.raises(ValueError, match="schur_fssa"):
+        wm.StokesSolver(grid, method="multigrid", schur_fssa="sometimes").solve(eta, density=rho)

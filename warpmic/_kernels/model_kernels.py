@@ -103,10 +103,11 @@ def diagnostics_kernels(scalar: type) -> DiagnosticsKernels:
         table[row, 4] = time[0]
 
     @wp.kernel(module="unique", enable_backward=False)
-    def copy_rows(old: wp.array2d(dtype=wp.float64), new: wp.array2d(dtype=wp.float64)):
-        """new[r, c] = old[r, c] (a grown table: more rows and maybe more columns)."""
+    def copy_rows(old: wp.array2d(dtype=wp.float64), grown: wp.array2d(dtype=wp.float64)):
+        """grown[r, c] = old[r, c] (a grown table: more rows and maybe more columns; not ``new``, a C++ keyword
+        that the CPU build rejects)."""
         r, c = wp.tid()
-        new[r, c] = old[r, c]
+        grown[r, c] = old[r, c]
 
     return DiagnosticsKernels(record_row, copy_rows)
 

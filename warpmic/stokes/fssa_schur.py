@@ -31,6 +31,17 @@ FGMRES takes 14 iterations as without FSSA (17-19 with the lumped diagonal alone
 of two is enough. With the multigrid the remaining increase at large θΔt is the V-cycle's
 (benchmarks/results/README.md, session 8). Off (``schur_fssa=False``), or without FSSA, the
 preconditioner is bit for bit the plain one.
+
+Reuse (session 9): the set-up costs ~2 V-cycles (at 128², CPU: 40 ms, 7 % of the solve; one CG step
+instead of two costs 1-2 FGMRES iterations at 64²-192², so it stays two). ``refresh(reuse=True)``
+(``StokesSolver.solve(reuse_setup=True)``, the Picard solves of a step) keeps z, u and E while θΔt, the
+cell density z and the viscosity moved by at most the preconditioner's ``reuse_tolerance`` (relative;
+z by its largest change against its largest value, η as the coarsest inverse's check) since they were
+computed; they only precondition, so a kept mode changes iterations, never the solution. Without
+``reuse`` the mode depends on the current coefficients alone (restarts repeat a run bit for bit).
+Option ``schur_fssa="reuse"`` (e.g. a model's ``stokes={"schur_fssa": "reuse"}``) keeps it so across every
+refresh, the time steps' too: the kept mode is not checkpointed, so a restarted run then repeats an
+uninterrupted one to the solve tolerance, not bit for bit (off by default for that reason).
 """
 
 from __future__ import annotations
@@ -69,18 +80,48 @@ class TranslationMode:
         self._y = system.zeros()
         n = system.velocity_size
         self._b, self._u = wp.zeros(n, dtype=sc, device=dev), wp.zeros(n, dtype=sc, device=dev)
+        self.setups = 0
+        """How often u and E were computed (:meth:`setup`; a kept mode does not count)."""
+        self._basis: tuple | None = None  # (θΔt, z, η) of the last set-up (host copies), for ``reuse``
+        self._z_now = grid.zeros("centers")
+
+    def _axis(self) -> int:
+        """The component along which gravity is strongest, of those with the FSSA term."""
+        system = self.preconditioner.system
+        enabled = [d for d in range(system.dim) if system.fssa[d].enabled]
+        return max(enabled, key=lambda k: abs(float(system.fssa[k].gravity)))
+
+    def _coefficients(self, z: wp.array) -> tuple[float, np.ndarray, dict]:
+        """θΔt, the cell density z (computed into ``z``) and the viscosity of the system now (host copies)."""
+        system = self.preconditioner.system
+        kernels = translation_mode_kernels(system.dim, system.grid.scalar)
+        d = self._axis()
+        wp.launch(kernels.mode, dim=system.shapes[system.dim], inputs=[system.fssa_density[d], d, z],
+                  device=system.grid.device)
+        theta_dt = float(system.fssa_theta.numpy()[0]) * float(system.fssa_dt.numpy()[0])
+        return theta_dt, z.numpy().astype(np.float64), {at: v.copy() for at, v in system.eta_np.items()}
+
+    def current(self) -> bool:
+        """Whether the kept z, u and E may serve the system's coefficients now (module doc, "Reuse"): θΔt,
+        z and η each within the preconditioner's ``reuse_tolerance`` of those of the last set-up."""
+        if self._basis is None:
+            return False
+        pre = self.preconditioner
+        tolerance = pre.reuse_tolerance
+        theta_dt, z, eta = self._coefficients(self._z_now)
+        old_theta_dt, old_z, old_eta = self._basis
+        if not abs(theta_dt - old_theta_dt) <= tolerance * abs(old_theta_dt):
+            return False
+        if not float(np.max(np.abs(z - old_z))) <= tolerance * float(np.max(np.abs(old_z))):
+            return False
+        return not pre._stale(old_eta, eta, True)
 
     def setup(self) -> None:
         """z from the FSSA density of the component along which gravity is strongest, u and E (module doc);
-        one host read (E)."""
+        host reads: θ, Δt, z and η (kept for ``reuse``) and E."""
         pre = self.preconditioner
         system, top = pre.system, pre.levels[0]
-        grid, dim, sc = system.grid, system.dim, system.grid.scalar
-        dev = grid.device
-        enabled = [d for d in range(dim) if system.fssa[d].enabled]
-        d = max(enabled, key=lambda k: abs(float(system.fssa[k].gravity)))
-        kernels = translation_mode_kernels(dim, sc)
-        wp.launch(kernels.mode, dim=system.shapes[dim], inputs=[system.fssa_density[d], d, self.z], device=dev)
+        self._basis = self._coefficients(self.z)
         nv = system.velocity_size
         z = self.z.flatten()
         zero = pre._zero_velocity()
@@ -90,9 +131,10 @@ class TranslationMode:
         wp.copy(self._x[:nv], self._u)
         wp.copy(self._x[nv:], z)
         system.apply(self._x, self._y, self._y, 1.0, 0.0)  # y = K (u, z): (≈ 0, S z)
-        energy = float(np.dot(z.numpy().astype(np.float64), self._y[nv:].numpy().astype(np.float64)))
+        energy = float(np.dot(self._basis[1].ravel(), self._y[nv:].numpy().astype(np.float64)))
         self.energy = energy
         self.e_inv.fill_(1.0 / energy if math.isfinite(energy) and energy != 0.0 else 0.0)
+        self.setups += 1
 
     def _velocity(self, pre, top) -> None:
         """u ≈ A⁻¹ b by ``steps`` conjugate-gradient steps preconditioned by the velocity solve (the
@@ -114,15 +156,17 @@ class TranslationMode:
             tape.launch(add, dim=self._u.shape[0], inputs=[self._u, self.c, self.e_inv, v_out], device=z.device)
 
 
-def refresh_mode(preconditioner) -> TranslationMode | None:
-    """The preconditioner's translation mode, set up for its current coefficients, or None where the
-    correction does not apply: option ``schur_fssa`` off, a Schur approximation other than the lumped
-    diagonal, or no FSSA term. The object (its device arrays) is kept across refreshes."""
+def refresh_mode(preconditioner, *, reuse: bool = False) -> TranslationMode | None:
+    """The preconditioner's translation mode, set up for its current coefficients (``reuse``: kept where
+    :meth:`TranslationMode.current`, module doc), or None where the correction does not apply: option
+    ``schur_fssa`` off, a Schur approximation other than the lumped diagonal, or no FSSA term. The object
+    (its device arrays) is kept across refreshes."""
     system = preconditioner.system
     if not (getattr(preconditioner, "schur_fssa", False) and preconditioner.schur == "lumped" and system.fssa_enabled):
         return None
     mode = preconditioner.__dict__.get("_fssa_mode_work")
     if mode is None:
         mode = preconditioner._fssa_mode_work = TranslationMode(preconditioner)
-    mode.setup()
+    if not ((reuse or preconditioner.schur_fssa == "reuse") and mode.current()):
+        mode.setup()
     return mode

@@ -89,6 +89,9 @@ beats the lumped diagonal here and the default stays.
 FSSA (option ``schur_fssa``, default True; issue 13, :mod:`.fssa_schur`): with the FSSA term on, the lumped diagonal
 gets a rank-one correction along the pressure of a rigid translation (z = the cell density), which the diagonal
 overestimates ~15-fold, with the mode's exact velocity; FSSA off, the preconditioner is bit for bit the plain one.
+``schur_fssa="reuse"`` keeps the mode across every refresh while the coefficients stay within ``reuse_tolerance``
+(as ``refresh(reuse=True)`` does for it; a time loop then skips its set-up, and a restart repeats a run only to
+the solve tolerance).
 
 Refresh in a Picard loop: ``refresh(reuse=True)`` (``StokesSolver.solve(reuse_setup=True)``) keeps
 the coarsest inverse and the deflation while the viscosity moved by at most ``reuse_tolerance``
@@ -471,7 +474,10 @@ class MultigridPreconditioner:
                  use_cuda_graph: bool = True, precision: str = "working", fused: bool = False,
                  reuse_tolerance: float = 0.1, schur: str = "lumped", schur_cycles: int = 4,
                  schur_fssa: bool = True, edge_blocks: bool = True) -> None:
-        self.schur_fssa = bool(schur_fssa)  # with FSSA on: the lumped Ŝ⁻¹ plus its translation mode (.fssa_schur)
+        if schur_fssa not in (True, False, "reuse"):
+            raise ValueError(f"schur_fssa must be True, False or 'reuse', got {schur_fssa!r}")
+        # with FSSA on: the lumped Ŝ⁻¹ plus its translation mode (.fssa_schur); "reuse": kept across every refresh
+        self.schur_fssa = schur_fssa if schur_fssa == "reuse" else bool(schur_fssa)
         if edge_blocks not in (True, False):
             raise ValueError(f"edge_blocks must be True or False, got {edge_blocks!r}")
         self.edge_blocks = bool(edge_blocks)
@@ -659,7 +665,7 @@ class MultigridPreconditioner:
             if self._stale(self._edge_eta, eta, reuse):
                 self._setup_edge_blocks()
                 self._edge_eta = {at: v.copy() for at, v in eta.items()}
-        self._fssa_mode = fssa_schur.refresh_mode(self)  # None without FSSA (issue 13); after the edge blocks: its
+        self._fssa_mode = fssa_schur.refresh_mode(self, reuse=reuse)  # None without FSSA (issue 13); after the edge blocks: its
         # V-cycle PCG for u = −A⁻¹Gz uses them
         self._tape = None  # the recorded launches carry this refresh's Chebyshev coefficients
         baked = (self.deflation_setups, self._deflation is None, self._fssa_mode is None,
