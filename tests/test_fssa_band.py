@@ -35,6 +35,12 @@ def test_band_of_a_hand_built_density_step(device):
     system.set_fssa(wm.FSSA(theta=0.5, dt=1.0), density=density)
     expected = {(a, b) for a in range(5) for b in (2, 3)} | {(2, 1), (3, 1), (4, 1)}
     assert _band(system, 1) == expected
+    # the same step with the rounding noise of a marker average (Σ w ρ / Σ w: 3300.000000000002): the same
+    # band, the noise below the floor (1e-9 of max |ρ|) is no gradient
+    noisy = {"vx": 0.0, "vy": rho_y * (1.0 + 4e-16 * np.random.default_rng(1).standard_normal(rho_y.shape))}
+    assert np.count_nonzero(noisy["vy"] != rho_y) > 5
+    system.set_fssa(wm.FSSA(theta=0.5, dt=1.0), density=noisy)
+    assert _band(system, 1) == expected
     assert system.fssa[1].banded == 1 and system.fssa[0].enabled == 0
     # "auto": 13 of 25 nodes is more than the band pays for (FSSA_BAND_FRACTION · 25 − FSSA_BAND_OVERHEAD) → fused
     system.fssa_band = "auto"

@@ -529,6 +529,7 @@ class FSSABandKernels(NamedTuple):
 
     mark: wp.Kernel
     add: wp.Kernel
+    scale: wp.Kernel
 
 
 @functools.cache
@@ -546,6 +547,12 @@ def fssa_band_kernels(dim: int, scalar: type, d: int) -> FSSABandKernels:
     the list and marks again), and the order of the list (atomic, on CUDA not deterministic) does
     not matter: each entry writes its own row. ``add`` is launched over the list's length and reads
     the count on the device, so a captured graph replays with a new band of the same capacity.
+
+    A density scattered from markers is uniform only to rounding inside a material (Σ w ρ / Σ w: the
+    drunken sailor's lid at 3300.000000000002 kg/m³, 77 % of the nodes "non-uniform" at 64 × 76), so
+    ``mark`` counts a gradient only above ``floor`` (per unit length): ``relative`` (1e-9 in float64,
+    1e-5 in float32, :func:`band_floor`) times max |ρ_d| (``scale``, an atomic max into ``largest[0]``).
+    The term left out there is below that fraction of the term a full density step gives.
     """
     _, veci, _, _, _ = types(dim, scalar)
     array = wp.array(dtype=scalar, ndim=dim)
@@ -554,16 +561,15 @@ def fssa_band_kernels(dim: int, scalar: type, d: int) -> FSSABandKernels:
     term, _, gradient = fssa_funcs(dim, scalar)
     vec = types(dim, scalar)[0]
     a, b = tangential_axes(dim, d)
-    zero = scalar(0.0)
 
     @wp.func
-    def sees(rho: array, n: veci, cells: veci, inv_h: vec) -> int:
-        """1 where the interior row n carries a non-zero FSSA coefficient (the gradients of ``term``)."""
+    def sees(rho: array, n: veci, cells: veci, inv_h: vec, floor: scalar) -> int:
+        """1 where the interior row n carries an FSSA coefficient (a gradient of ``term``) above ``floor``/h_k."""
         if n[d] == 0 or n[d] >= cells[d]:  # wall and free-surface rows: the momentum kernel's own
             return 0
         hit = int(0)
         for k in range(wp.static(dim)):
-            if gradient(rho, n, k, d, cells, inv_h) != zero:
+            if wp.abs(gradient(rho, n, k, d, cells, inv_h)) > floor * inv_h[k]:
                 hit = 1
         return hit
 
@@ -575,8 +581,8 @@ def fssa_band_kernels(dim: int, scalar: type, d: int) -> FSSABandKernels:
             out[n[0], n[1], n[2]] = value
 
     @wp.func
-    def append(fs: FSSA, n: veci, cells: veci, inv_h: vec):
-        if sees(fs.density, n, cells, inv_h) != 0:
+    def append(fs: FSSA, n: veci, cells: veci, inv_h: vec, floor: scalar):
+        if sees(fs.density, n, cells, inv_h, floor) != 0:
             slot = wp.atomic_add(fs.band_count, 0, 1)
             if slot < fs.band.shape[0]:
                 fs.band[slot] = n
@@ -590,21 +596,33 @@ def fssa_band_kernels(dim: int, scalar: type, d: int) -> FSSABandKernels:
         n = fs.band[t]
         write(out, n, read(out, n) - alpha * term(xd, xa, xb, dir_a, dir_b, fs, w, n, d, a, b, cells, inv_h))
 
+    flat = wp.array(dtype=scalar)
+
+    @wp.kernel(module="unique", enable_backward=False)
+    def scale(rho: flat, out: flat):
+        """out[0] = max(out[0], |ρ|) over the entries (out zeroed before)."""
+        wp.atomic_max(out, 0, wp.abs(rho[wp.tid()]))
+
     if dim == 2:
 
         @wp.kernel(module="unique", enable_backward=False)
-        def mark2(fs: FSSA, cells: veci, inv_h: vec):
+        def mark2(fs: FSSA, cells: veci, inv_h: vec, largest: flat, relative: scalar):
             i, j = wp.tid()
-            append(fs, veci(i, j), cells, inv_h)
+            append(fs, veci(i, j), cells, inv_h, relative * largest[0])
 
-        return FSSABandKernels(mark2, add)
+        return FSSABandKernels(mark2, add, scale)
 
     @wp.kernel(module="unique", enable_backward=False)
-    def mark3(fs: FSSA, cells: veci, inv_h: vec):
+    def mark3(fs: FSSA, cells: veci, inv_h: vec, largest: flat, relative: scalar):
         i, j, k = wp.tid()
-        append(fs, veci(i, j, k), cells, inv_h)
+        append(fs, veci(i, j, k), cells, inv_h, relative * largest[0])
 
-    return FSSABandKernels(mark3, add)
+    return FSSABandKernels(mark3, add, scale)
+
+
+def band_floor(scalar: type) -> float:
+    """The relative density difference below which :func:`fssa_band_kernels` counts no gradient."""
+    return 1.0e-9 if scalar == wp.float64 else 1.0e-5
 
 
 for _dim in DIMS:

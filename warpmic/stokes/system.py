@@ -663,23 +663,30 @@ class StokesSystem:
     def update_fssa_band(self) -> None:
         """The FSSA band of each component with the term on, from its density (module doc; kernels
         :func:`~warpmic._kernels.stokes_kernels.fssa_band_kernels`): the interior v_d nodes whose term
-        does not vanish, marked on the device, and whether the operator uses it (:attr:`fssa_band`).
+        does not vanish (a density difference above 1e-9 of max |ρ_d| in float64, 1e-5 in float32: a
+        scattered density is uniform only to rounding), marked on the device, and whether the operator
+        uses it (:attr:`fssa_band`).
         One host read per component (the band's length sizes its launch); the list grows (by a
         quarter more than needed) only when the band outgrows it, so a captured graph stays valid while
         the band moves within it. Called by :meth:`set_fssa` and, for coarse levels, by
         :func:`~warpmic.stokes.multigrid.coarsen_fssa`."""
         if self.fssa_band not in ("auto", "band", "fused"):
             raise ValueError(f"fssa_band must be 'auto', 'band' or 'fused', got {self.fssa_band!r}")
-        dev = self.grid.device
+        dev, sc = self.grid.device, self.grid.scalar
         for d in range(self.dim):
             f = self.fssa[d]
             if not f.enabled or self.fssa_band == "fused":
                 f.banded = 0
                 continue
-            mark = K.fssa_band_kernels(self.dim, self.grid.scalar, d).mark
+            kernels = K.fssa_band_kernels(self.dim, sc, d)
+            if not hasattr(self, "_fssa_band_scale"):
+                self._fssa_band_scale = wp.zeros(1, dtype=sc, device=dev)  # max |ρ_d| (the kernels' floor)
+            self._fssa_band_scale.zero_()
+            wp.launch(kernels.scale, dim=f.density.size, inputs=[f.density.flatten(), self._fssa_band_scale], device=dev)
             while True:
                 f.band_count.zero_()
-                wp.launch(mark, dim=self.shapes[d], inputs=[f, self.cells_v, self.inv_h_v], device=dev)
+                wp.launch(kernels.mark, dim=self.shapes[d], device=dev,
+                          inputs=[f, self.cells_v, self.inv_h_v, self._fssa_band_scale, sc(K.band_floor(sc))])
                 count = int(f.band_count.numpy()[0])
                 if count <= f.band.shape[0]:
                     break
