@@ -557,7 +557,7 @@ def fssa_band_kernels(dim: int, scalar: type, d: int) -> FSSABandKernels:
     _, veci, _, _, _ = types(dim, scalar)
     array = wp.array(dtype=scalar, ndim=dim)
     FSSA = fssa_type(dim, scalar)
-    read, _ = index_funcs(dim, scalar)
+    _, add_at = index_funcs(dim, scalar)
     term, _, gradient = fssa_funcs(dim, scalar)
     vec = types(dim, scalar)[0]
     a, b = tangential_axes(dim, d)
@@ -574,13 +574,6 @@ def fssa_band_kernels(dim: int, scalar: type, d: int) -> FSSABandKernels:
         return hit
 
     @wp.func
-    def write(out: array, n: veci, value: scalar):
-        if wp.static(dim == 2):
-            out[n[0], n[1]] = value
-        else:
-            out[n[0], n[1], n[2]] = value
-
-    @wp.func
     def append(fs: FSSA, n: veci, cells: veci, inv_h: vec, floor: scalar):
         if sees(fs.density, n, cells, inv_h, floor) != 0:
             slot = wp.atomic_add(fs.band_count, 0, 1)
@@ -593,8 +586,8 @@ def fssa_band_kernels(dim: int, scalar: type, d: int) -> FSSABandKernels:
         t = wp.tid()
         if t >= fs.band_count[0]:
             return
-        n = fs.band[t]
-        write(out, n, read(out, n) - alpha * term(xd, xa, xb, dir_a, dir_b, fs, w, n, d, a, b, cells, inv_h))
+        n = fs.band[t]  # one entry per node: the atomic add meets no other
+        add_at(out, n, -alpha * term(xd, xa, xb, dir_a, dir_b, fs, w, n, d, a, b, cells, inv_h))
 
     flat = wp.array(dtype=scalar)
 

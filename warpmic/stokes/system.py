@@ -38,7 +38,10 @@ Boundary conditions per side (``"left"``/``"right"`` normal to x, ``"bottom"``/`
 Free-surface stabilisation (:class:`FSSA`, :meth:`StokesSystem.set_fssa`): the momentum rows gain
 −θ Δt g_d (v·∇ρ_d) (stencil in :mod:`warpmic._kernels.stokes_kernels`), so the flow is solved for
 the density the surface will have θΔt later and a stiff time step does not make a sticky-air or
-free surface oscillate (the "drunken sailor" of Kaus et al. 2010).
+free surface oscillate (the "drunken sailor" of Kaus et al. 2010). The term is non-zero only where the
+density varies (the surface and interface band, a few node rows), so by default (``fssa_band="auto"``)
+it is added by a second launch over the list of those nodes where that list is short, the operator
+kernel skipping it (:meth:`StokesSystem.update_fssa_band`; the same operator to rounding).
 
 Compressibility (:class:`Compressibility`, :meth:`StokesSystem.set_compressibility`; elastic, as
 JustRelax.jl's shear-band test uses): the continuity equation becomes ∇·v = −β (P − P_old),
