@@ -51,10 +51,11 @@ import math
 import numpy as np
 import warp as wp
 
+from .._kernels import multigrid_kernels as MK
 from .._kernels.surface_kernels import translation_mode_kernels
 from . import _tape as tape
 
-__all__ = ["TranslationMode", "refresh_mode", "STEPS"]
+__all__ = ["TranslationMode", "refresh_mode", "applies", "STEPS"]
 
 STEPS = 2
 """Conjugate-gradient steps (V-cycle preconditioned) for u and E at each refresh (module doc)."""
@@ -84,6 +85,7 @@ class TranslationMode:
         """How often u and E were computed (:meth:`setup`; a kept mode does not count)."""
         self._basis: tuple | None = None  # (θΔt, z, η) of the last set-up (host copies), for ``reuse``
         self._z_now = grid.zeros("centers")
+        self._cg = None  # the set-up CG's vectors and device scalars (:meth:`_velocity`)
 
     def _axis(self) -> int:
         """The component along which gravity is strongest, of those with the FSSA term."""
@@ -137,10 +139,43 @@ class TranslationMode:
         self.setups += 1
 
     def _velocity(self, pre, top) -> None:
-        """u ≈ A⁻¹ b by ``steps`` conjugate-gradient steps preconditioned by the velocity solve (the
-        preconditioner's own inner CG, :meth:`~.multigrid.MultigridPreconditioner._inner_cg`)."""
-        wp.copy(top.b, self._b)
-        pre._inner_cg(self._u, steps=self.steps)
+        """u ≈ A⁻¹ b by ``steps`` conjugate-gradient steps preconditioned by the velocity solve, taken as the
+        velocity part of the preconditioner's own application P⁻¹ (r, 0) (p̂ = 0 and zᵀ0 = 0, so it is the
+        V-cycle's output, the deflation and edge blocks included): the application is then recorded (CPU)
+        or captured (CUDA) here, and the FGMRES replays it, where the set-up's V-cycles would otherwise be
+        launched one kernel at a time (263 launches at 128²). Where that application is itself an inner CG
+        (``inner_iterations`` > 1: not a fixed map), by
+        :meth:`~.multigrid.MultigridPreconditioner._inner_cg`, as before session 9."""
+        if pre.inner_iterations > 1:
+            wp.copy(top.b, self._b)
+            pre._inner_cg(self._u, steps=self.steps)
+            return
+        nv, sc, dev = self._u.shape[0], self._u.dtype, self._u.device
+        step, direction = MK.cg_kernels(sc)
+        if self._cg is None:
+            self._cg = [wp.zeros(nv, dtype=sc, device=dev) for _ in range(4)], [wp.zeros(1, dtype=sc, device=dev) for _ in range(3)]
+        (r, z, p, q), (rho, rho_new, pq) = self._cg
+        self._x[nv:].zero_()
+
+        def precondition(residual: wp.array, out: wp.array) -> None:  # out = (P⁻¹ (residual, 0))_v
+            wp.copy(self._x[:nv], residual)
+            pre.apply(self._x, self._y)
+            wp.copy(out, self._y[:nv])
+
+        wp.copy(r, self._b)
+        self._u.zero_()
+        precondition(r, p)
+        wp.utils.array_inner(r, p, out=rho)
+        for k in range(self.steps):
+            top.apply_A(p, q)
+            wp.utils.array_inner(p, q, out=pq)
+            wp.launch(step, dim=nv, inputs=[rho, pq, p, q, self._u, r], device=dev)
+            if k == self.steps - 1:
+                break
+            precondition(r, z)
+            wp.utils.array_inner(r, z, out=rho_new)
+            wp.launch(direction, dim=nv, inputs=[rho_new, rho, z, p], device=dev)
+            rho, rho_new = rho_new, rho
 
     def measure(self, p_in: wp.array) -> None:
         """c = zᵀ p_in (p_in: the pressure block of the preconditioner's input, flat)."""
@@ -161,12 +196,18 @@ def refresh_mode(preconditioner, *, reuse: bool = False) -> TranslationMode | No
     :meth:`TranslationMode.current`, module doc), or None where the correction does not apply: option
     ``schur_fssa`` off, a Schur approximation other than the lumped diagonal, or no FSSA term. The object
     (its device arrays) is kept across refreshes."""
-    system = preconditioner.system
-    if not (getattr(preconditioner, "schur_fssa", False) and preconditioner.schur == "lumped" and system.fssa_enabled):
+    if not applies(preconditioner):
         return None
     mode = preconditioner.__dict__.get("_fssa_mode_work")
     if mode is None:
         mode = preconditioner._fssa_mode_work = TranslationMode(preconditioner)
     if not ((reuse or preconditioner.schur_fssa == "reuse") and mode.current()):
+        preconditioner._fssa_mode = mode  # what the set-up's applications record (zᵀ0 = 0: they add nothing)
         mode.setup()
     return mode
+
+
+def applies(preconditioner) -> bool:
+    """Whether :func:`refresh_mode` gives the preconditioner a translation mode (before it is set up)."""
+    return bool(getattr(preconditioner, "schur_fssa", False) and preconditioner.schur == "lumped"
+                and preconditioner.system.fssa_enabled)

@@ -665,16 +665,17 @@ class MultigridPreconditioner:
             if self._stale(self._edge_eta, eta, reuse):
                 self._setup_edge_blocks()
                 self._edge_eta = {at: v.copy() for at, v in eta.items()}
-        self._fssa_mode = fssa_schur.refresh_mode(self, reuse=reuse)  # None without FSSA (issue 13); after the edge blocks: its
-        # V-cycle PCG for u = −A⁻¹Gz uses them
         self._tape = None  # the recorded launches carry this refresh's Chebyshev coefficients
-        baked = (self.deflation_setups, self._deflation is None, self._fssa_mode is None,
+        baked = (self.deflation_setups, self._deflation is None, not fssa_schur.applies(self),
                  tuple(level.system.fssa_band_key() for level in self.levels),  # FSSA band lists (their launch sizes)
                  self.edge_setups, self._edge is None)
         if not self._device_coefficients or baked != self._baked:  # graphs holding these launches: captured again
             self._graph = None
             self.generation = getattr(self, "generation", 0) + 1
             self._baked = baked
+        self._fssa_mode = None
+        self._fssa_mode = fssa_schur.refresh_mode(self, reuse=reuse)  # None without FSSA (issue 13); last: its set-up
+        # applies this refreshed preconditioner (edge blocks, deflation), recorded or captured as the FGMRES replays it
 
     # ------------------------------------------------------------------ setup
     def _schur_scaling(self) -> None:
