@@ -1,6 +1,6 @@
 """Free surface: the drunken-sailor instability and FSSA, Crameri's topography relaxation, the cost of FSSA.
 
-Three parts (``--part``, default all):
+Parts (``--part``, default sailor, relaxation and cost):
 
 - ``sailor``: the Kaus et al. (2010) drunken sailor (``examples/drunken_sailor.py``), with sticky air and with the
   free-surface wall (``--surface``): dt = 10 kyr and 2.5 kyr without FSSA, dt = 10 kyr with θ = 0.5 and 1; v_rms(t)
@@ -20,16 +20,22 @@ Three parts (``--part``, default all):
   grids (``--widths``, default 28 56), and h_max beside the published codes' h_max (``--quick``: 28, to 30 kyr);
   ``modes-report`` redoes its table and plot from its files.
 - ``cost``: one multigrid Stokes solve of the drunken-sailor column at a viscosity contrast of 1e6 (air 1e15,
-  lid 1e21, mantle 1e20; dt = 10 kyr), with and without FSSA θ = 0.5, on n × n cells (``--cost-sizes``,
-  default 64 128): FGMRES iterations and the solve time, median and fastest of ``--repeats`` (after a
-  warm-up; the hierarchy is built once, each timed solve refreshes it as a time step would); ``--cost-precision
-  mixed``: the float32 V-cycle (files ``..._mixed``).
+  lid 1e21, mantle 1e20; dt = 10 kyr) per case of ``COST_CASES`` (``--cost-cases``, default ``plain fused band``:
+  without FSSA, θ = 0.5 with the term fused into the operator (session 8), θ = 0.5 on its band (the default);
+  ``lumped``: without the translation mode; ``reuse``: the mode kept) on n × n cells (``--cost-sizes``, default
+  64 128), the cases interleaved: FGMRES iterations, the solve's wall time (median and fastest of ``--repeats``) and
+  process time (fastest; what the shared machine's load distorts least), the load average (after a warm-up; the
+  hierarchy is built once, each timed solve refreshes it as a time step would); ``--cost-precision mixed``: the
+  float32 V-cycle (files ``..._mixed``). Files ``free_surface_cost_<sizes>_s9_...``.
+- ``cost-loop``: the Stokes solves of the drunken sailor's own time loop (its model and ``wm.Simulation``, FSSA
+  θ = 0.5, multigrid; ``--cost-steps`` steps, default 10, after a first), each solve repeated per case with the same
+  coefficients and guess (``plain``: without FSSA); files ``free_surface_cost_loop_<sizes>_s9_...``.
 
 Results: ``benchmarks/results/free_surface_<part>_<device>_float64_<date>.csv/.json`` (the sailor with one
 ``--surface``: ``free_surface_sailor_<surface>_...``) and PNG plots (v_rms and
 topography curves; h_max(t) against the analytical curve).
 
-    python benchmarks/free_surface.py [--device cpu|cuda] [--quick] [--part sailor|relaxation|cost|case2|case2-summary|modes|modes-report]
+    python benchmarks/free_surface.py [--device cpu|cuda] [--quick] [--part sailor|relaxation|cost|cost-loop|case2|...]
 """
 
 from __future__ import annotations
@@ -528,7 +534,7 @@ def fssa_cost(device, *, quick: bool, sizes: list[int] | None = None, repeats: i
         first = len(rows)
         for key, (solver, fssa, record) in runs.items():
             times, krylov_times = np.array(record["times"]), np.array(record["krylov"])
-            bands = [int(level.system.fssa[1].banded) for level in solver.preconditioner.levels] if fssa else []
+            bands = [int(getattr(level.system.fssa[1], "banded", 0)) for level in solver.preconditioner.levels] if fssa else []
             rows.append({"cells": f"{n}x{n}", "case": key, "fssa": COST_CASES[key][0] or 0.0,
                          "schur": "lumped+mode" if COST_CASES[key][2] and fssa else "lumped",
                          "fssa_band": COST_CASES[key][1] if fssa else "", "banded_levels": "".join(map(str, bands)),
