@@ -691,10 +691,10 @@ class StokesSystem:
                 wp.launch(kernels.mark, dim=self.shapes[d], device=dev,
                           inputs=[f, self.cells_v, self.inv_h_v, self._fssa_band_scale, sc(K.band_floor(sc))])
                 count = int(f.band_count.numpy()[0])
-                if count <= f.band.shape[0]:
+                f.banded = int(self.fssa_band == "band" or count <= FSSA_BAND_FRACTION * self.sizes[d] - FSSA_BAND_OVERHEAD)
+                if count <= f.band.shape[0] or not f.banded:  # a band too wide to pay is not stored
                     break
                 f.band = wp.zeros(min(count + count // 4 + 16, self.sizes[d]), dtype=f.band.dtype, device=dev)
-            f.banded = int(self.fssa_band == "band" or count <= FSSA_BAND_FRACTION * self.sizes[d] - FSSA_BAND_OVERHEAD)
 
     def fssa_band_key(self) -> tuple:
         """What a captured band launch bakes in besides device arrays written in place: per component
