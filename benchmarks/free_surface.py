@@ -489,7 +489,40 @@ COST_CASES = {  # key: (FSSA θ, StokesSystem.fssa_band, schur_fssa: the transla
     "band": (0.5, "auto", True),  # session 9 default: the term on its band (warpmic.stokes.system.FSSA_BAND_FRACTION)
     "lumped": (0.5, "auto", False),  # the lumped Schur diagonal alone (before session 8)
     "reuse": (0.5, "auto", "reuse"),  # the band, the translation mode kept across refreshes (schur_fssa="reuse")
+    "s9a": (0.5, "auto", True),  # the band as session 9's first round left it: the coarsest inverse without FSSA
+    "coarse": (0.5, "auto", True),  # the band, the mode's u from level 1 (fssa_schur SETUP "coarse", _coarse_setup)
 }
+"""``s9a`` (:func:`_emulate_s9a`): the coarse systems' own θ and Δt left at 0, as before session 9b's fix of
+:func:`warpmic.stokes.multigrid.coarsen_fssa`, so the coarsest level's assembled dense inverse lacked the FSSA
+term (its matrix-free operator had it)."""
+
+
+def _coarse_setup(solver, level: int = 1) -> None:
+    """Case ``coarse``: the solver's translation mode computes u by the ``"coarse"`` set-up from ``level``
+    (:data:`warpmic.stokes.fssa_schur.SETUP`) from its next refresh on (set on the kept mode object)."""
+    mode = solver.preconditioner.__dict__.get("_fssa_mode_work")
+    if mode is not None and hasattr(mode, "method"):
+        mode.method, mode.level = "coarse", level
+
+
+def _emulate_s9a(solver) -> None:
+    """Mark ``solver``'s coarse levels so that each refresh leaves their own θ and Δt at 0 (case ``s9a``): a
+    wrapper of ``multigrid.coarsen_fssa``, installed once, zeroes them after the function for marked systems."""
+    from warpmic.stokes import multigrid
+
+    if not getattr(multigrid.coarsen_fssa, "emulates_s9a", False):
+        original = multigrid.coarsen_fssa
+
+        def coarsen(fine, coarse):
+            original(fine, coarse)
+            if getattr(coarse, "_emulate_s9a", False):
+                coarse.fssa_theta.zero_()
+                coarse.fssa_dt.zero_()
+
+        coarsen.emulates_s9a = True
+        multigrid.coarsen_fssa = coarsen
+    for level in solver.preconditioner.levels[1:]:
+        level.system._emulate_s9a = True
 
 
 def fssa_cost(device, *, quick: bool, sizes: list[int] | None = None, repeats: int = 3, precision: str = "working",
@@ -514,6 +547,10 @@ def fssa_cost(device, *, quick: bool, sizes: list[int] | None = None, repeats: i
                                     precision=precision, schur_fssa=mode)
             solver.solve(eta, density=rho)  # build the system and the hierarchy, compile
             solver.system.fssa_band = band
+            if key == "s9a":
+                _emulate_s9a(solver)
+            if key == "coarse":
+                _coarse_setup(solver)
             solver.solve(eta, density=rho, fssa=fssa)
             runs[key] = (solver, fssa, {"times": [], "cpu": [], "krylov": [], "iterations": [], "residuals": []})
         loads = [os.getloadavg()[0]]
@@ -564,7 +601,7 @@ def fssa_cost(device, *, quick: bool, sizes: list[int] | None = None, repeats: i
             "timing": "median and fastest of the repeats (wall; cpu: process time), after a warm-up solve, cases interleaved",
             "openblas_threads": os.environ.get("OPENBLAS_NUM_THREADS")}
     _common.write_table(_stem("cost" + ("" if sizes == [50] else "_" + "_".join(str(n) for n in sizes))
-                                  + ("" if precision == "working" else "_" + precision) + "_s9", meta), rows, meta,
+                                  + ("" if precision == "working" else "_" + precision) + "_s9b", meta), rows, meta,
                         fieldnames=list(dict.fromkeys(k for row in rows for k in row)))
 
 
@@ -616,6 +653,10 @@ def fssa_cost_loop(device, *, quick: bool, sizes: list[int] | None = None, steps
                     records[key]["iterations"].append(int(solution.iterations))
                 if solver.system is not None and solver.system.fssa_band != band:
                     solver.system.fssa_band = band  # from its next solve on (the first built the system)
+                if key == "s9a" and records[key] is None:
+                    _emulate_s9a(solver)  # from its next refresh on
+                if key == "coarse" and records[key] is None:
+                    _coarse_setup(solver)
                 if solver is own:
                     result = solution
             return result
@@ -652,7 +693,7 @@ def fssa_cost_loop(device, *, quick: bool, sizes: list[int] | None = None, steps
             "timing": "each solve of the model's step repeated per case with the same arguments (wall, synchronised; "
                       "cpu: process time), after a first step, the order rotating",
             "openblas_threads": os.environ.get("OPENBLAS_NUM_THREADS")}
-    _common.write_table(_stem("cost_loop_" + "_".join(str(n) for n in sizes) + "_s9", meta), rows, meta,
+    _common.write_table(_stem("cost_loop_" + "_".join(str(n) for n in sizes) + "_s9b", meta), rows, meta,
                         fieldnames=list(dict.fromkeys(k for row in rows for k in row)))
 
 
@@ -739,11 +780,172 @@ def _schur_spectrum(device, n: int, viscosity, density) -> list[dict]:
     return out
 
 
+def loop_stall(device, *, quick: bool, sizes: list[int] | None = None, step: int = 5, spectrum: bool = True) -> None:
+    """Why the warm-started FSSA solves of the drunken sailor's loop take 2-3 iterations more than the plain ones
+    (``--part loop-stall``): the scene (``examples/drunken_sailor.py``, θ 0.5, multigrid, n × 6n/5 cells,
+    ``--cost-sizes``, default 32) run ``step`` steps, the next step's solve captured (coefficients, warm-start
+    guess, assembled operator K, b). At that state: the model's multigrid solve again with the translation mode's
+    velocity u from 2 CG steps (default), 6 steps, or exact (scipy), without the mode, and with a near-exact
+    velocity solve (``inner_iterations=4``), and as session 9's first round solved it (case ``s9a``: the coarsest
+    level's dense inverse without the FSSA term), beside the same solves without FSSA; FGMRES (numpy) with the exact
+    A⁻¹ in the block-triangular preconditioner, lumped Ŝ⁻¹ with and without the mode, cold and warm; and
+    (``spectrum``) the smallest eigenvalues of Ŝ⁻¹S (exact S) with each eigenvector's lateral wavenumber k (its
+    row of largest weight against cos(kπx/L)) and its rows. Files ``free_surface_loop_stall_<n>_...``."""
+    import scipy.sparse.linalg as spla
+    from warpmic.stokes import fssa_schur
+    from warpmic.stokes.assembly import assemble
+
+    scene = _common.load_scene("drunken_sailor")
+    rows, spectra = [], []
+    for n in sizes or [32]:
+        model = scene.build(n, device=device, dt=10 * KYR, fssa=0.5, stokes={"method": "multigrid"})
+        sim = wm.Simulation(model, stop_iteration=step + 2, units=wm.Units.geological())
+        for _ in range(step):
+            sim.step()
+        own, captured = model._stokes_solver, {}
+        original = own.solve
+
+        def capture(viscosity, **kwargs):
+            solution = original(viscosity, **kwargs)
+            if not captured:
+                captured.update(viscosity=viscosity, kwargs=kwargs)
+            return solution
+
+        own.solve = capture
+        sim.step()
+        own.solve = original
+        viscosity, kwargs = captured["viscosity"], captured["kwargs"]
+        plain_kwargs = {k: v for k, v in kwargs.items() if k != "fssa"}
+        solution = original(viscosity, **kwargs)  # the state again (the step moved the markers, not this solve's inputs)
+        system, pre = own.system, own.preconditioner
+        nv = system.velocity_size
+        K = assemble(system).tocsc()
+        A, G, D, C = K[:nv, :nv].tocsc(), K[:nv, nv:], K[nv:, :nv], K[nv:, nv:]
+        b = system.zeros()
+        system.residual(system.zeros(), b)
+        b = b.numpy().astype(np.float64)
+        own._set_guess(kwargs.get("guess"))
+        guess = own._x.numpy().astype(np.float64).copy()
+        z = pre._fssa_mode.z.numpy().astype(np.float64).ravel()
+        lumped = pre.schur_inv.numpy().astype(np.float64).ravel()
+        lu = spla.splu(A)
+        u_exact = -lu.solve(G @ z)
+        cells = "x".join(str(c) for c in model.grid.cells)
+
+        def live(label, *, steps=None, exact=False, mode=True, inner=None, s9a=False):
+            saved = fssa_schur.STEPS, fssa_schur.TranslationMode._velocity, pre.schur_fssa, pre._inner_option
+            if s9a:
+                _emulate_s9a(own)
+            if steps is not None:
+                fssa_schur.STEPS = steps
+            if exact:
+                fssa_schur.TranslationMode._velocity = lambda self, pre, top: self._u.assign(u_exact)
+            pre.schur_fssa, pre._inner_option, pre._fssa_mode_work, pre._tape = mode, inner, None, None
+            try:
+                result = original(viscosity, **kwargs)
+            finally:
+                fssa_schur.STEPS, fssa_schur.TranslationMode._velocity, pre.schur_fssa, pre._inner_option = saved
+                pre._fssa_mode_work, pre._tape = None, None
+                for level in pre.levels[1:]:
+                    level.system._emulate_s9a = False
+            return result
+
+        cases = [("FSSA, mode u by 2 CG steps (default)", lambda: solution),
+                 ("FSSA, session 9a: the coarsest inverse without the FSSA term", lambda: live("s9a", s9a=True)),
+                 ("FSSA, mode u by 6 CG steps", lambda: live("6", steps=6)),
+                 ("FSSA, mode u exact", lambda: live("exact", exact=True)),
+                 ("FSSA, lumped alone", lambda: live("lumped", mode=False)),
+                 ("FSSA, mode, inner_iterations=4", lambda: live("inner", inner=4))]
+        for inner in (None, 4):
+            other = wm.StokesSolver(model.grid, gravity=model.gravity, bc=model.bc, method="multigrid",
+                                    **({} if inner is None else {"inner_iterations": inner}))
+            cases.append((f"plain{'' if inner is None else ', inner_iterations=4'}",
+                          lambda other=other: other.solve(viscosity, **plain_kwargs)))
+        for label, run in cases:
+            result = run()
+            rows.append({"cells": cells, "step": step + 1, "solver": "multigrid FGMRES", "case": label,
+                         "iterations": int(result.iterations), "warm": bool(result.warm_started),
+                         "history": " ".join(f"{h:.3g}" for h in result.residuals[:12])})
+            print(f"loop-stall {cells} {label}: {result.iterations} iterations; {rows[-1]['history']}", flush=True)
+        # the same problem without FSSA, assembled (a solver of its own: the plain coefficients)
+        plain = wm.StokesSolver(model.grid, gravity=model.gravity, bc=model.bc, method="multigrid")
+        plain.solve(viscosity, **plain_kwargs)
+        Kp = assemble(plain.system).tocsc()
+        lumped_p = plain.preconditioner.schur_inv.numpy().astype(np.float64).ravel()
+        lu_p = spla.splu(Kp[:nv, :nv].tocsc())
+        schur = {"FSSA": (K, lu, lumped, G, D, C), "plain": (Kp, lu_p, lumped_p, Kp[:nv, nv:], Kp[nv:, :nv], Kp[nv:, nv:])}
+        S = {key: C_.toarray() - D_ @ lu_.solve(G_.toarray()) for key, (_, lu_, _, G_, D_, C_) in schur.items()}
+        energy = float(z @ S["FSSA"] @ z)
+        for key, with_mode in (("plain", False), ("FSSA", False), ("FSSA", True)):
+            K_, lu_, lumped_, G_, _, _ = schur[key]
+            for start, x0 in (("cold", np.zeros_like(guess)), ("warm", guess)):
+                history = _exact_fgmres(K_, lu_, lumped_, G_, nv, b, x0, z if with_mode else None, energy, 25)
+                tolerance = 1e-8  # the model's rtol, relative to F(0) as the solver's r0
+                reached = np.flatnonzero(history <= tolerance)
+                rows.append({"cells": cells, "step": step + 1, "solver": "GMRES, exact A⁻¹ (numpy)",
+                             "case": f"{key}{', mode' if with_mode else ''}, {start}",
+                             "iterations": int(reached[0]) if reached.size else -1, "warm": start == "warm",
+                             "history": " ".join(f"{h:.3g}" for h in history[:12])})
+                print(f"loop-stall {cells} exact A {rows[-1]['case']}: {rows[-1]['iterations']}; {rows[-1]['history']}", flush=True)
+        if spectrum:
+            ny = model.grid.cells[1]
+            x = (np.arange(n) + 0.5) / n
+            for key, with_mode in (("plain", False), ("FSSA", False), ("FSSA", True)):
+                M = schur[key][2][:, None] * S[key]
+                if with_mode:
+                    M = M + np.outer(z, z @ S[key]) / energy
+                values, vectors = np.linalg.eig(M)
+                order = np.argsort(np.abs(values))[1:8]  # [0]: the constant pressure
+                entry = {"cells": cells, "case": key + (", mode" if with_mode else ""), "eigenvalues": [], "k": [], "rows": []}
+                for i in order:
+                    v = vectors[:, i].real.reshape(n, ny)
+                    peak = int(np.argmax(np.abs(v).sum(axis=0)))
+                    profile = v[:, peak]
+                    fit = [abs(np.cos(k * np.pi * x) @ profile) / np.linalg.norm(np.cos(k * np.pi * x)) for k in range(6)]
+                    entry["eigenvalues"].append(round(float(values[i].real), 4))
+                    entry["k"].append(int(np.argmax(fit)))
+                    entry["rows"].append(peak)
+                spectra.append(entry)
+                print(f"loop-stall spectrum {entry}", flush=True)
+    meta = {**_common.metadata(device), "dtype": "float64", "part": "loop-stall", "step": step + 1,
+            "scene": "examples/drunken_sailor.py build(n), FSSA 0.5, dt 10 kyr, multigrid", "spectrum": spectra,
+            "surface_row": "the surface at 5/6 of the height (row 5·ny/6), the lid/mantle interface near 2/3"}
+    _common.write_table(_stem("loop_stall_" + "_".join(str(n) for n in (sizes or [32])), meta), rows, meta,
+                        fieldnames=list(dict.fromkeys(k for row in rows for k in row)))
+
+
+def _exact_fgmres(K, lu, lumped, G, nv: int, b: np.ndarray, x0: np.ndarray, z, energy: float, iterations: int) -> np.ndarray:
+    """‖b − K x_j‖/‖b‖ of right-preconditioned GMRES from x0 (numpy, no restart), P⁻¹ the block-triangular
+    preconditioner with the exact velocity solve (``lu``: A's LU) and Ŝ⁻¹ = diag(lumped) (+ z zᵀ/E where z)."""
+    def precondition(r):
+        p = lumped * r[nv:]
+        if z is not None:
+            p = p + z * (z @ r[nv:]) / energy
+        return np.concatenate([lu.solve(r[:nv] - G @ p), p])
+
+    r = b - K @ x0
+    beta, scale = np.linalg.norm(r), np.linalg.norm(b)
+    V, H, history = [r / beta], np.zeros((iterations + 1, iterations)), [beta / scale]
+    for j in range(iterations):
+        w = K @ precondition(V[j])
+        for _ in range(2):  # classical Gram-Schmidt, twice
+            h = np.array([v @ w for v in V])
+            H[: j + 1, j] += h
+            w = w - sum(c * v for c, v in zip(h, V))
+        H[j + 1, j] = np.linalg.norm(w)
+        V.append(w / H[j + 1, j])
+        e1 = np.zeros(j + 2)
+        e1[0] = beta
+        y = np.linalg.lstsq(H[: j + 2, : j + 1], e1, rcond=None)[0]
+        history.append(np.linalg.norm(e1 - H[: j + 2, : j + 1] @ y) / scale)
+    return np.array(history)
+
+
 def main() -> None:
     parser = argparse.ArgumentParser(description=__doc__.split("\n\n")[0])
     parser.add_argument("--device", default="cpu")
     parser.add_argument("--quick", action="store_true", help="small grids, short runs (CPU-sized)")
-    parser.add_argument("--part", choices=("sailor", "relaxation", "cost", "cost-loop", "schur", "case2", "case2-summary", "modes", "modes-report"),
+    parser.add_argument("--part", choices=("sailor", "relaxation", "cost", "cost-loop", "loop-stall", "schur", "case2", "case2-summary", "modes", "modes-report"),
                         action="append",
                         help="which part (repeatable; default all)")
     parser.add_argument("--until", type=float, default=None, help="drunken sailor: model time [Myr] of the 10 kyr cases")
@@ -767,6 +969,7 @@ def main() -> None:
     parser.add_argument("--repeats", type=int, default=3, help="cost: timed solves per case (default 3)")
     parser.add_argument("--cost-cases", nargs="+", choices=tuple(COST_CASES), default=None,
                         help="cost: which solves (default plain fused band: without FSSA, the session-8 fused term, its band)")
+    parser.add_argument("--stall-step", type=int, default=5, help="loop-stall: steps before the studied solve (default 5)")
     parser.add_argument("--cost-steps", type=int, default=10, help="cost-loop: timed steps (default 10)")
     parser.add_argument("--cost-precision", choices=("working", "mixed"), default="working",
                         help="cost: the multigrid's precision (mixed: the V-cycle in float32; files named _mixed)")
@@ -789,6 +992,8 @@ def main() -> None:
     if "cost-loop" in parts:
         fssa_cost_loop(device, quick=args.quick, sizes=args.cost_sizes, steps=args.cost_steps,
                        cases=tuple(args.cost_cases or ("plain", "fused", "band")))
+    if "loop-stall" in parts:
+        loop_stall(device, quick=args.quick, sizes=args.cost_sizes, step=args.stall_step, spectrum=args.spectrum_size != 0)
     if "schur" in parts:
         schur_study(device, quick=args.quick, sizes=args.cost_sizes, spectrum_size=args.spectrum_size)
     if "sailor" in parts:

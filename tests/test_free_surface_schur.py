@@ -68,7 +68,9 @@ def test_energy_is_the_assembled_schur_complement_along_the_mode(device):
     # sign of G z, a missing C z or D u, or an inaccurate u fails the first two.
     solver, _ = _solver(device, 32)
     mode = solver.preconditioner._fssa_mode
-    assert mode is not None and mode.steps == fssa_schur.STEPS
+    assert mode is not None and mode.steps == fssa_schur.STEPS and mode.method == fssa_schur.SETUP
+    mode.method = "cg"  # the CG set-up (the default coarse one: test_coarse_setup_of_the_mode)
+    mode.setup()
     system = solver.system
     K = assemble(system).tocsc()
     nv = system.velocity_size
@@ -87,18 +89,52 @@ def test_energy_is_the_assembled_schur_complement_along_the_mode(device):
     assert float(mode.e_inv.numpy()[0]) == pytest.approx(1.0 / energy, rel=1e-8)
 
 
+def test_coarse_setup_of_the_mode(device):
+    # the default set-up (fssa_schur.SETUP "coarse", level 1): G z restricted to the 16² level, its dense inverse,
+    # prolonged, scaled to its Galerkin amplitude by one CG step. At 32² u is within 7 % of −A⁻¹Gz (scipy) and E
+    # within 7 % of zᵀSz (measured 6.8 % both); without the Galerkin scaling, or with the coarse inverse of the
+    # operator without FSSA (session 9a), E was off by a factor 5-12. The solve takes the CG set-up's iterations ±1.
+    # (Without the Galerkin scaling the 32² case is within the same 7 %: its amplitude is checked directly.)
+    solver, solution = _solver(device, 32)
+    mode = solver.preconditioner._fssa_mode
+    assert mode.method == "coarse" and mode.level == 1 and len(solver.preconditioner.levels) == 2
+    system = solver.system
+    K = assemble(system).tocsc()
+    nv = system.velocity_size
+    A, G, D, C = K[:nv, :nv], K[:nv, nv:], K[nv:, :nv], K[nv:, nv:]
+    z = mode.z.numpy().ravel()
+    u = -spla.spsolve(A, G @ z)
+    energy = z @ (C @ z + D @ u)
+    assert mode.energy == pytest.approx(energy, rel=0.1)
+    assert np.linalg.norm(mode._u.numpy() - u) <= 0.1 * np.linalg.norm(u)
+    # the Galerkin amplitude: uᵀ (b − A u) = 0 for b = −G z (an unscaled prolongation misses it by ~1e-2)
+    u_mode, b = mode._u.numpy(), -(G @ z)
+    assert abs(u_mode @ (b - A @ u_mode)) <= 1e-9 * abs(u_mode @ b)
+    fssa_schur.SETUP = "cg"  # against the CG set-up's iterations
+    try:
+        _, with_cg = _solver(device, 32)
+    finally:
+        fssa_schur.SETUP = "coarse"
+    assert abs(solution.iterations - with_cg.iterations) <= 1, (solution.iterations, with_cg.iterations)
+
+
 def test_fssa_iteration_increase_within_20_percent(device):
     # issue 13: FSSA must not raise the multigrid's FGMRES iterations by more than 20 % at 1e6 contrast.
-    # 32² (θ = 0.5, Δt = 10 kyr): 19 plain; 24 with the lumped Schur diagonal alone (+26 %, the scaling
-    # before session 8, schur_fssa=False); 21 with the translation mode (+11 %). Both pressures agree (the flow
-    # of this 5 km interface, unresolved at 32², is at the rounding level of the hydrostatic solve).
+    # 32², 19 plain. θ = 0.5, Δt = 10 kyr: 22 with the lumped Schur diagonal alone (+16 %; 24 before session 9b,
+    # whose coarsest inverse lacked the FSSA term), 20 with the translation mode (+5 %). θ = 1, Δt = 100 kyr:
+    # lumped alone 24 (+26 %), with the mode 22 (+16 %). Both pressures agree (the flow of this 5 km interface,
+    # unresolved at 32², is at the rounding level of the hydrostatic solve).
     _, plain = _solver(device, 32, theta=None)
     _, lumped = _solver(device, 32, schur_fssa=False)
     _, mode = _solver(device, 32)
-    assert lumped.iterations > 1.2 * plain.iterations  # what the test guards against
+    assert mode.iterations < lumped.iterations
     assert mode.iterations <= 1.2 * plain.iterations, (plain.iterations, mode.iterations)
     p_mode, p_lumped = mode.pressure.numpy(), lumped.pressure.numpy()
     assert np.abs(p_mode - p_lumped).max() <= 1e-7 * np.abs(p_lumped).max()
+    _, lumped = _solver(device, 32, theta=1.0, dt_kyr=100.0, schur_fssa=False)
+    _, mode = _solver(device, 32, theta=1.0, dt_kyr=100.0)
+    assert lumped.iterations > 1.2 * plain.iterations  # what the mode guards against
+    assert mode.iterations <= 1.2 * plain.iterations, (plain.iterations, mode.iterations)
 
 
 def test_without_fssa_the_option_changes_nothing(device):

@@ -55,10 +55,21 @@ from .._kernels import multigrid_kernels as MK
 from .._kernels.surface_kernels import translation_mode_kernels
 from . import _tape as tape
 
-__all__ = ["TranslationMode", "refresh_mode", "applies", "STEPS"]
+__all__ = ["TranslationMode", "refresh_mode", "applies", "STEPS", "SETUP", "COARSE_LEVEL", "SMOOTHING"]
 
 STEPS = 2
-"""Conjugate-gradient steps (V-cycle preconditioned) for u and E at each refresh (module doc)."""
+"""Conjugate-gradient steps (V-cycle preconditioned) for u and E at each refresh, set-up ``"cg"`` (module doc)."""
+
+SETUP = "coarse"
+"""How u ≈ −A⁻¹ G z is computed at each refresh: ``"cg"`` (``STEPS`` V-cycle-preconditioned CG steps) or
+``"coarse"`` (G z restricted to level ``COARSE_LEVEL``, a V-cycle from there, prolonged back, ``SMOOTHING``
+fine Chebyshev steps, u scaled to its Galerkin amplitude; module doc, "Coarse set-up")."""
+
+COARSE_LEVEL = 1
+"""The level (0: finest) on which the ``"coarse"`` set-up solves for u (the coarsest where the hierarchy is shallower)."""
+
+SMOOTHING = 0
+"""Fine-level Chebyshev steps after the ``"coarse"`` set-up's prolongation."""
 
 
 class TranslationMode:
@@ -71,6 +82,9 @@ class TranslationMode:
         sc, dev = grid.scalar, grid.device
         self.preconditioner = preconditioner
         self.steps = int(STEPS if steps is None else steps)
+        self.method = SETUP
+        """``"cg"`` or ``"coarse"`` (:data:`SETUP`)."""
+        self.level, self.smoothing = int(COARSE_LEVEL), int(SMOOTHING)
         self.z = grid.zeros("centers")
         """The translation mode's pressure [kg/m³] at the cells (z(c), module doc)."""
         self.c = wp.zeros(1, dtype=sc, device=dev)  # zᵀ r of the application
@@ -146,15 +160,16 @@ class TranslationMode:
         launched one kernel at a time (263 launches at 128²). Where that application is itself an inner CG
         (``inner_iterations`` > 1: not a fixed map), by
         :meth:`~.multigrid.MultigridPreconditioner._inner_cg`, as before session 9."""
+        if self.method == "coarse" and pre._cycle32 is None and pre.inner_iterations <= 1:
+            self._coarse_velocity(pre)
+            return
         if pre.inner_iterations > 1:
             wp.copy(top.b, self._b)
             pre._inner_cg(self._u, steps=self.steps)
             return
         nv, sc, dev = self._u.shape[0], self._u.dtype, self._u.device
         step, direction = MK.cg_kernels(sc)
-        if self._cg is None:
-            self._cg = [wp.zeros(nv, dtype=sc, device=dev) for _ in range(4)], [wp.zeros(1, dtype=sc, device=dev) for _ in range(3)]
-        (r, z, p, q), (rho, rho_new, pq) = self._cg
+        (r, z, p, q), (rho, rho_new, pq) = self._cg_work()
         self._x[nv:].zero_()
 
         def precondition(residual: wp.array, out: wp.array) -> None:  # out = (P⁻¹ (residual, 0))_v
@@ -177,6 +192,50 @@ class TranslationMode:
             wp.launch(direction, dim=nv, inputs=[rho_new, rho, z, p], device=dev)
             rho, rho_new = rho_new, rho
 
+    def _coarse_velocity(self, pre) -> None:
+        """u ≈ A⁻¹ b from a coarse level (module doc, "Coarse set-up"): b restricted level by level to
+        ``level`` (the V-cycle's own restriction), one V-cycle from there (the coarsest: its dense
+        inverse), the result w prolonged back to the finest level, ``smoothing`` Chebyshev steps on the fine
+        A w = b, then u = α w, α = (wᵀ b) / (wᵀ A w), its Galerkin amplitude: one CG step along w (one fine
+        operator application; α stays on the device)."""
+        levels = pre.levels
+        last = min(self.level, len(levels) - 1)
+        top = levels[0]
+        (r, _, w, q), (rho, _, wq) = self._cg_work()
+        source = self._b
+        if last == 0:
+            wp.copy(top.b, self._b)
+        for k in range(last):
+            levels[k + 1].b.zero_()
+            _transfer(levels[k], levels[k + 1], source, levels[k + 1].b, restrict=True)
+            source = levels[k + 1].b
+        pre._vcycle(last)
+        for k in range(last - 1, -1, -1):
+            target = w if k == 0 else levels[k].x
+            target.zero_()
+            _transfer(levels[k], levels[k + 1], levels[k + 1].x, target, restrict=False)
+        if last == 0:
+            wp.copy(w, top.x)
+        if self.smoothing > 0:
+            wp.copy(top.b, self._b)
+            wp.copy(top.x, w)
+            pre._smooth(top, self.smoothing, False)
+            wp.copy(w, top.x)
+        step, _ = MK.cg_kernels(w.dtype)
+        wp.utils.array_inner(w, self._b, out=rho)
+        top.apply_A(w, q)
+        wp.utils.array_inner(w, q, out=wq)
+        wp.copy(r, self._b)
+        self._u.zero_()
+        wp.launch(step, dim=w.shape[0], inputs=[rho, wq, w, q, self._u, r], device=w.device)
+
+    def _cg_work(self) -> tuple:
+        """The set-up's CG vectors (r, z, p, q) and device scalars (ρ, ρ_new, pᵀq), kept across refreshes."""
+        if self._cg is None:
+            nv, sc, dev = self._u.shape[0], self._u.dtype, self._u.device
+            self._cg = [wp.zeros(nv, dtype=sc, device=dev) for _ in range(4)], [wp.zeros(1, dtype=sc, device=dev) for _ in range(3)]
+        return self._cg
+
     def measure(self, p_in: wp.array) -> None:
         """c = zᵀ p_in (p_in: the pressure block of the preconditioner's input, flat)."""
         z = self.z.flatten()
@@ -189,6 +248,27 @@ class TranslationMode:
         tape.launch(add, dim=z.shape[0], inputs=[z, self.c, self.e_inv, p_out], device=z.device)
         if v_out is not None:
             tape.launch(add, dim=self._u.shape[0], inputs=[self._u, self.c, self.e_inv, v_out], device=z.device)
+
+
+def _transfer(fine, coarse, source: wp.array, target: wp.array, *, restrict: bool) -> None:
+    """target += R source (``restrict``: fine → coarse, the V-cycle's scaled restriction) or target += P source
+    (coarse → fine), with the multigrid's transfer kernels (flat velocity vectors of the two levels)."""
+    grid, cgrid = fine.system.grid, coarse.system.grid
+    sc = grid.scalar
+    prolong, restriction = MK.transfer_kernels(grid.dim, sc)
+    fv = fine.system._velocity_views(source if restrict else target)
+    cv = coarse.system._velocity_views(target if restrict else source)
+    scale = sc(float(np.prod([hf / hc for hf, hc in zip(grid.spacing, cgrid.spacing)])))
+    h = grid.vec(*grid.spacing)
+    for d in range(grid.dim):
+        at = ("vx", "vy", "vz")[d]
+        origin = grid.vec(*(o + f * s for o, f, s in zip(grid.origin, grid.offset(at), grid.spacing)))
+        top = int(d == fine.system.open_axis)
+        if restrict:
+            inputs = [fv[d], origin, h, d, fine.system.cells_v, scale, coarse.lattices[d], coarse.system.cells_v, cv[d], top]
+        else:
+            inputs = [cv[d], coarse.lattices[d], coarse.system.cells_v, fv[d], origin, h, d, fine.system.cells_v, top]
+        wp.launch(restriction if restrict else prolong, dim=fine.system.shapes[d], inputs=inputs, device=grid.device)
 
 
 def refresh_mode(preconditioner, *, reuse: bool = False) -> TranslationMode | None:

@@ -189,7 +189,8 @@ def fssa_target(source: StokesSystem, target: StokesSystem, d: int) -> wp.array 
 def coarsen_fssa(fine: StokesSystem, coarse: StokesSystem) -> None:
     """The restricted FSSA term on a coarse level: the density at each v_d location coarsened like
     the viscosity (tent-weighted arithmetic mean, on the device), the same θ, Δt (the fine level's
-    device arrays, shared) and gravity; off where the fine level has it off. Its FSSA band
+    device arrays, shared by the operator, and copied into the coarse system's own for its assembled
+    block, :meth:`StokesSystem.fssa_host`) and gravity; off where the fine level has it off. Its FSSA band
     (:meth:`StokesSystem.update_fssa_band`) from the coarse density, with the fine level's ``fssa_band`` choice."""
     fg, cg = fine.grid, coarse.grid
     veci = wp.types.vector(fg.dim, wp.int32)
@@ -204,6 +205,11 @@ def coarsen_fssa(fine: StokesSystem, coarse: StokesSystem) -> None:
                   inputs=[fine.fssa_density[d], x0, fg.vec(*fg.spacing), veci(*fg.shape(at)), X0, cg.vec(*cg.spacing),
                           0, coarse.fssa_density[d]])
         c.density, c.theta, c.dt, c.gravity, c.enabled = coarse.fssa_density[d], f.theta, f.dt, f.gravity, 1
+    if coarse.fssa_enabled:  # θ and Δt into the coarse system's own arrays too (device copies): what its
+        # fssa_host() reads, so the coarsest level's assembled dense inverse carries the term (before
+        # session 9b they stayed 0 there, and the dense coarse solve was that of the operator without FSSA)
+        wp.copy(coarse.fssa_theta, fine.fssa_theta)
+        wp.copy(coarse.fssa_dt, fine.fssa_dt)
     coarse.fssa_band = fine.fssa_band  # the band of the coarse density, or the fused term, as on the fine level
     coarse.update_fssa_band()
 
