@@ -489,20 +489,27 @@ COST_CASES = {  # key: (FSSA θ, StokesSystem.fssa_band, schur_fssa: the transla
     "band": (0.5, "auto", True),  # session 9 default: the term on its band (warpmic.stokes.system.FSSA_BAND_FRACTION)
     "lumped": (0.5, "auto", False),  # the lumped Schur diagonal alone (before session 8)
     "reuse": (0.5, "auto", "reuse"),  # the band, the translation mode kept across refreshes (schur_fssa="reuse")
-    "s9a": (0.5, "auto", True),  # the band as session 9's first round left it: the coarsest inverse without FSSA
-    "coarse": (0.5, "auto", True),  # the band, the mode's u from level 1 (fssa_schur SETUP "coarse", _coarse_setup)
+    "s9a": (0.5, "auto", True),  # the band as session 9's first round left it: the coarsest inverse without FSSA, u by CG
+    "cg": (0.5, "auto", True),  # the band, the mode's u by 2 V-cycle-preconditioned CG steps (SETUP "cg", session 9a)
+    "coarse": (0.5, "auto", True),  # the band, the mode's u from level 1 (SETUP "coarse": the default since session 9b)
 }
 """``s9a`` (:func:`_emulate_s9a`): the coarse systems' own θ and Δt left at 0, as before session 9b's fix of
 :func:`warpmic.stokes.multigrid.coarsen_fssa`, so the coarsest level's assembled dense inverse lacked the FSSA
 term (its matrix-free operator had it)."""
 
 
-def _coarse_setup(solver, level: int = 1) -> None:
-    """Case ``coarse``: the solver's translation mode computes u by the ``"coarse"`` set-up from ``level``
-    (:data:`warpmic.stokes.fssa_schur.SETUP`) from its next refresh on (set on the kept mode object)."""
+_SETUPS = {"s9a": "cg", "cg": "cg", "coarse": "coarse"}  # case: the translation mode's set-up (fssa_schur.SETUP)
+
+
+def _case_setup(solver, key: str) -> None:
+    """The case's set-up of the solver's translation mode (:data:`_SETUPS`; ``"coarse"`` from level 1), set on the
+    kept mode object from the next refresh on (trees without ``fssa_schur.SETUP``: nothing), and ``s9a``'s coarse
+    levels (:func:`_emulate_s9a`)."""
+    if key == "s9a":
+        _emulate_s9a(solver)
     mode = solver.preconditioner.__dict__.get("_fssa_mode_work")
-    if mode is not None and hasattr(mode, "method"):
-        mode.method, mode.level = "coarse", level
+    if key in _SETUPS and mode is not None and hasattr(mode, "method"):
+        mode.method, mode.level = _SETUPS[key], 1
 
 
 def _emulate_s9a(solver) -> None:
@@ -547,10 +554,8 @@ def fssa_cost(device, *, quick: bool, sizes: list[int] | None = None, repeats: i
                                     precision=precision, schur_fssa=mode)
             solver.solve(eta, density=rho)  # build the system and the hierarchy, compile
             solver.system.fssa_band = band
-            if key == "s9a":
-                _emulate_s9a(solver)
-            if key == "coarse":
-                _coarse_setup(solver)
+            solver.solve(eta, density=rho, fssa=fssa)
+            _case_setup(solver, key)  # the mode object exists from the first FSSA solve on
             solver.solve(eta, density=rho, fssa=fssa)
             runs[key] = (solver, fssa, {"times": [], "cpu": [], "krylov": [], "iterations": [], "residuals": []})
         loads = [os.getloadavg()[0]]
@@ -653,10 +658,8 @@ def fssa_cost_loop(device, *, quick: bool, sizes: list[int] | None = None, steps
                     records[key]["iterations"].append(int(solution.iterations))
                 if solver.system is not None and solver.system.fssa_band != band:
                     solver.system.fssa_band = band  # from its next solve on (the first built the system)
-                if key == "s9a" and records[key] is None:
-                    _emulate_s9a(solver)  # from its next refresh on
-                if key == "coarse" and records[key] is None:
-                    _coarse_setup(solver)
+                if records[key] is None and solver.preconditioner is not None:
+                    _case_setup(solver, key)  # from its next refresh on
                 if solver is own:
                     result = solution
             return result
@@ -832,10 +835,14 @@ def loop_stall(device, *, quick: bool, sizes: list[int] | None = None, step: int
         u_exact = -lu.solve(G @ z)
         cells = "x".join(str(c) for c in model.grid.cells)
 
-        def live(label, *, steps=None, exact=False, mode=True, inner=None, s9a=False):
+        def live(label, *, steps=None, exact=False, mode=True, inner=None, s9a=False, cg=False):
             saved = fssa_schur.STEPS, fssa_schur.TranslationMode._velocity, pre.schur_fssa, pre._inner_option
+            setup = getattr(fssa_schur, "SETUP", None)
             if s9a:
                 _emulate_s9a(own)
+                fssa_schur.SETUP = "cg"
+            if cg or steps is not None:
+                fssa_schur.SETUP = "cg"
             if steps is not None:
                 fssa_schur.STEPS = steps
             if exact:
@@ -846,11 +853,14 @@ def loop_stall(device, *, quick: bool, sizes: list[int] | None = None, step: int
             finally:
                 fssa_schur.STEPS, fssa_schur.TranslationMode._velocity, pre.schur_fssa, pre._inner_option = saved
                 pre._fssa_mode_work, pre._tape = None, None
+                if setup is not None:
+                    fssa_schur.SETUP = setup
                 for level in pre.levels[1:]:
                     level.system._emulate_s9a = False
             return result
 
-        cases = [("FSSA, mode u by 2 CG steps (default)", lambda: solution),
+        cases = [("FSSA, mode u from level 1 (default)", lambda: solution),
+                 ("FSSA, mode u by 2 CG steps", lambda: live("cg", cg=True)),
                  ("FSSA, session 9a: the coarsest inverse without the FSSA term", lambda: live("s9a", s9a=True)),
                  ("FSSA, mode u by 6 CG steps", lambda: live("6", steps=6)),
                  ("FSSA, mode u exact", lambda: live("exact", exact=True)),

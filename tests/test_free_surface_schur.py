@@ -40,6 +40,16 @@ def _solver(device, n, *, theta=0.5, dt_kyr=10.0, block=False, amplitude=5e3, **
     return solver, solver.solve(eta, density=rho, fssa=fssa)
 
 
+def _exact_mode(solver, mode):
+    """A, G, z, the exact u = −A⁻¹Gz and E = zᵀ(Cz + Du) from the assembled operator (scipy)."""
+    K = assemble(solver.system).tocsc()
+    nv = solver.system.velocity_size
+    A, G, D, C = K[:nv, :nv], K[:nv, nv:], K[nv:, :nv], K[nv:, nv:]
+    z = mode.z.numpy().ravel()
+    u = -spla.spsolve(A, G @ z)
+    return A, G, z, u, z @ (C @ z + D @ u)
+
+
 @pytest.mark.parametrize("dim, d", [(2, 1), (2, 0), (3, 2), (3, 1)])
 def test_translation_mode_kernels_by_hand(device, dim, d):
     # z(c) = ½ (ρ_d(c) + ρ_d(c + e_d)): the density between the cell's two faces along d (a kernel reading
@@ -71,13 +81,7 @@ def test_energy_is_the_assembled_schur_complement_along_the_mode(device):
     assert mode is not None and mode.steps == fssa_schur.STEPS and mode.method == fssa_schur.SETUP
     mode.method = "cg"  # the CG set-up (the default coarse one: test_coarse_setup_of_the_mode)
     mode.setup()
-    system = solver.system
-    K = assemble(system).tocsc()
-    nv = system.velocity_size
-    A, G, D, C = K[:nv, :nv], K[:nv, nv:], K[nv:, :nv], K[nv:, nv:]
-    z = mode.z.numpy().ravel()
-    u = -spla.spsolve(A, G @ z)
-    energy = z @ (C @ z + D @ u)
+    A, G, z, u, energy = _exact_mode(solver, mode)
     assert energy < 0.0
     assert mode.energy == pytest.approx(energy, rel=2e-2)
     lumped = z @ (z / solver.preconditioner.schur_inv.numpy().ravel())
@@ -98,13 +102,7 @@ def test_coarse_setup_of_the_mode(device):
     solver, solution = _solver(device, 32)
     mode = solver.preconditioner._fssa_mode
     assert mode.method == "coarse" and mode.level == 1 and len(solver.preconditioner.levels) == 2
-    system = solver.system
-    K = assemble(system).tocsc()
-    nv = system.velocity_size
-    A, G, D, C = K[:nv, :nv], K[:nv, nv:], K[nv:, :nv], K[nv:, nv:]
-    z = mode.z.numpy().ravel()
-    u = -spla.spsolve(A, G @ z)
-    energy = z @ (C @ z + D @ u)
+    A, G, z, u, energy = _exact_mode(solver, mode)
     assert mode.energy == pytest.approx(energy, rel=0.1)
     assert np.linalg.norm(mode._u.numpy() - u) <= 0.1 * np.linalg.norm(u)
     # the Galerkin amplitude: uᵀ (b − A u) = 0 for b = −G z (an unscaled prolongation misses it by ~1e-2)

@@ -42,6 +42,20 @@ computed; they only precondition, so a kept mode changes iterations, never the s
 Option ``schur_fssa="reuse"`` (e.g. a model's ``stokes={"schur_fssa": "reuse"}``) keeps it so across every
 refresh, the time steps' too: the kept mode is not checkpointed, so a restarted run then repeats an
 uninterrupted one to the solve tolerance, not bit for bit (off by default for that reason).
+
+Coarse set-up (session 9b, the default ``SETUP = "coarse"``): u = −A⁻¹Gz is a smooth, domain-wide response, so
+G z is restricted (the V-cycle's restriction) to level ``COARSE_LEVEL`` (1: half the resolution), solved there by
+the cycle from that level (the coarsest: its dense inverse), prolonged back, and scaled to its Galerkin amplitude
+α = (wᵀb)/(wᵀAw) by one CG step along it (one fine operator application, α on the device); E as before.
+Measured (benchmarks/free_surface.py ``--part cost``/``cost-loop``, CPU): at 128² the set-up takes 13 ms
+against 36 ms for the two CG steps (1.9 % of the solve), the same iterations (64²-192² cold, 21/22/23), and in
+the drunken sailor's time loop, where the solves are short, the set-up's share is largest (results README,
+session 9b). From the coarsest level (16²) u loses 1-2 iterations at 128², from level 2 one. u is within 7 %
+of the exact one at 32² (level 1), E within 7 %. ``SETUP = "cg"`` restores the CG set-up.
+The coarse set-up needs the coarse levels' FSSA term to be that of the fine operator: until session 9b the
+coarsest level's dense inverse was assembled without it (the coarse systems' own θ and Δt stayed 0 in
+:func:`~.multigrid.coarsen_fssa`), which the warm-started time-loop solves paid for with 2-3 iterations
+(the "stall" of session 9a: 104 against 79 plain at 64×76 over 10 steps; 85 with the fix).
 """
 
 from __future__ import annotations
