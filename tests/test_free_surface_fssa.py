@@ -134,7 +134,7 @@ def test_mixed_precision_cycle_carries_the_fssa_term(device):
         solver = wm.StokesSolver(grid, gravity=(0.0, -10.0), bc={"bottom": "no_slip"}, method="multigrid", rtol=1e-8,
                                  precision=precision)
         solution = solver.solve(eta, density=rho, fssa=fssa)
-        solved[precision] = (solution.iterations, solution.velocity.fields[1].numpy())
+        solved[precision] = (solution.iterations, solution.pressure.numpy())
     assert solved["mixed"][0] <= solved["working"][0] + 2, solved["mixed"][0]
     s32 = solver.preconditioner._system32
     assert s32.fssa[1].enabled and not s32.fssa[0].enabled
@@ -143,8 +143,10 @@ def test_mixed_precision_cycle_carries_the_fssa_term(device):
     assert float(s32.fssa_dt.numpy()[0]) == pytest.approx(1e4 * YEAR, rel=1e-7)
     for level in solver.preconditioner._cycle32.levels[1:]:  # the float32 coarse levels: restricted term
         assert level.system.fssa[1].enabled
-    scale = np.abs(solved["working"][1]).max()  # both to rtol 1e-8 at 1e6 contrast: agree to a few %
-    assert np.abs(solved["mixed"][1] - solved["working"][1]).max() <= 5e-2 * scale
+    # both to rtol 1e-8: the pressures agree to 1e-7 (the flow of this unresolved 5 km interface is at the
+    # rounding level of the hydrostatic solve, ~1e-13 m/s against 1e-15 direct, so velocities are not compared)
+    scale = np.abs(solved["working"][1]).max()
+    assert np.abs(solved["mixed"][1] - solved["working"][1]).max() <= 1e-7 * scale
     solver.solve(eta, density=rho)  # fssa=None: the float32 copy is off again
     assert not s32.fssa[1].enabled
 
