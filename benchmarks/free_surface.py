@@ -1,6 +1,6 @@
 """Free surface: the drunken-sailor instability and FSSA, Crameri's topography relaxation, the cost of FSSA.
 
-Three parts (``--part``, default all):
+Parts (``--part``, default sailor, relaxation and cost):
 
 - ``sailor``: the Kaus et al. (2010) drunken sailor (``examples/drunken_sailor.py``), with sticky air and with the
   free-surface wall (``--surface``): dt = 10 kyr and 2.5 kyr without FSSA, dt = 10 kyr with θ = 0.5 and 1; v_rms(t)
@@ -20,16 +20,22 @@ Three parts (``--part``, default all):
   grids (``--widths``, default 28 56), and h_max beside the published codes' h_max (``--quick``: 28, to 30 kyr);
   ``modes-report`` redoes its table and plot from its files.
 - ``cost``: one multigrid Stokes solve of the drunken-sailor column at a viscosity contrast of 1e6 (air 1e15,
-  lid 1e21, mantle 1e20; dt = 10 kyr), with and without FSSA θ = 0.5, on n × n cells (``--cost-sizes``,
-  default 64 128): FGMRES iterations and the solve time, median and fastest of ``--repeats`` (after a
-  warm-up; the hierarchy is built once, each timed solve refreshes it as a time step would); ``--cost-precision
-  mixed``: the float32 V-cycle (files ``..._mixed``).
+  lid 1e21, mantle 1e20; dt = 10 kyr) per case of ``COST_CASES`` (``--cost-cases``, default ``plain fused band``:
+  without FSSA, θ = 0.5 with the term fused into the operator (session 8), θ = 0.5 on its band (the default);
+  ``lumped``: without the translation mode; ``reuse``: the mode kept) on n × n cells (``--cost-sizes``, default
+  64 128), the cases interleaved: FGMRES iterations, the solve's wall time (median and fastest of ``--repeats``) and
+  process time (fastest; what the shared machine's load distorts least), the load average (after a warm-up; the
+  hierarchy is built once, each timed solve refreshes it as a time step would); ``--cost-precision mixed``: the
+  float32 V-cycle (files ``..._mixed``). Files ``free_surface_cost_<sizes>_s9_...``.
+- ``cost-loop``: the Stokes solves of the drunken sailor's own time loop (its model and ``wm.Simulation``, FSSA
+  θ = 0.5, multigrid; ``--cost-steps`` steps, default 10, after a first), each solve repeated per case with the same
+  coefficients and guess (``plain``: without FSSA); files ``free_surface_cost_loop_<sizes>_s9_...``.
 
 Results: ``benchmarks/results/free_surface_<part>_<device>_float64_<date>.csv/.json`` (the sailor with one
 ``--surface``: ``free_surface_sailor_<surface>_...``) and PNG plots (v_rms and
 topography curves; h_max(t) against the analytical curve).
 
-    python benchmarks/free_surface.py [--device cpu|cuda] [--quick] [--part sailor|relaxation|cost|case2|case2-summary|modes|modes-report]
+    python benchmarks/free_surface.py [--device cpu|cuda] [--quick] [--part sailor|relaxation|cost|cost-loop|case2|...]
 """
 
 from __future__ import annotations
@@ -477,7 +483,61 @@ class _krylov_clock:
             self.module.fgmres = self.original
 
 
-def fssa_cost(device, *, quick: bool, sizes: list[int] | None = None, repeats: int = 3, precision: str = "working") -> None:
+COST_CASES = {  # key: (FSSA θ, StokesSystem.fssa_band, schur_fssa: the translation mode)
+    "plain": (None, "auto", True),
+    "fused": (0.5, "fused", True),  # session 8: the FSSA term fused into every operator launch
+    "band": (0.5, "auto", True),  # session 9 default: the term on its band (warpmic.stokes.system.FSSA_BAND_FRACTION)
+    "lumped": (0.5, "auto", False),  # the lumped Schur diagonal alone (before session 8)
+    "reuse": (0.5, "auto", "reuse"),  # the band, the translation mode kept across refreshes (schur_fssa="reuse")
+    "s9a": (0.5, "auto", True),  # the band as session 9's first round left it: the coarsest inverse without FSSA, u by CG
+    "cg": (0.5, "auto", True),  # the band, the mode's u by 2 V-cycle-preconditioned CG steps (SETUP "cg", session 9a)
+    "coarse": (0.5, "auto", True),  # the band, the mode's u from level 1 (SETUP "coarse": the default since session 9b)
+}
+"""``s9a`` (:func:`_emulate_s9a`): the coarse systems' own θ and Δt left at 0, as before session 9b's fix of
+:func:`warpmic.stokes.multigrid.coarsen_fssa`, so the coarsest level's assembled dense inverse lacked the FSSA
+term (its matrix-free operator had it)."""
+
+
+_SETUPS = {"s9a": "cg", "cg": "cg", "coarse": "coarse"}  # case: the translation mode's set-up (fssa_schur.SETUP)
+
+
+def _case_setup(solver, key: str) -> None:
+    """The case's set-up of the solver's translation mode (:data:`_SETUPS`; ``"coarse"`` from level 1), set on the
+    kept mode object from the next refresh on (trees without ``fssa_schur.SETUP``: nothing), and ``s9a``'s coarse
+    levels (:func:`_emulate_s9a`)."""
+    if key == "s9a":
+        _emulate_s9a(solver)
+    mode = solver.preconditioner.__dict__.get("_fssa_mode_work")
+    if key in _SETUPS and mode is not None and hasattr(mode, "method"):
+        mode.method, mode.level = _SETUPS[key], 1
+
+
+def _emulate_s9a(solver) -> None:
+    """Mark ``solver``'s coarse levels so that each refresh leaves their own θ and Δt at 0 (case ``s9a``): a
+    wrapper of ``multigrid.coarsen_fssa``, installed once, zeroes them after the function for marked systems."""
+    from warpmic.stokes import multigrid
+
+    if not getattr(multigrid.coarsen_fssa, "emulates_s9a", False):
+        original = multigrid.coarsen_fssa
+
+        def coarsen(fine, coarse):
+            original(fine, coarse)
+            if getattr(coarse, "_emulate_s9a", False):
+                coarse.fssa_theta.zero_()
+                coarse.fssa_dt.zero_()
+
+        coarsen.emulates_s9a = True
+        multigrid.coarsen_fssa = coarsen
+    for level in solver.preconditioner.levels[1:]:
+        level.system._emulate_s9a = True
+
+
+def fssa_cost(device, *, quick: bool, sizes: list[int] | None = None, repeats: int = 3, precision: str = "working",
+              cases: tuple[str, ...] = ("plain", "fused", "band")) -> None:
+    """One solve per case and size (module doc), the cases interleaved so that a change of the shared machine's
+    load hits them alike; wall and process (CPU) time, fastest of ``repeats``, the load average beside them."""
+    import os
+
     sizes = sizes or ([32] if quick else [64, 128])
     rows = []
     for n in sizes:
@@ -486,61 +546,157 @@ def fssa_cost(device, *, quick: bool, sizes: list[int] | None = None, repeats: i
         eta = {at: wm.GridField.from_function(grid, viscosity, at=at) for at in ("centers", "nodes")}
         rho = {at: wm.GridField.from_function(grid, density, at=at) for at in ("vx", "vy")}
         krylov = _krylov_clock()
-        cases = {}
-        # the plain solve, FSSA θ = 0.5 as the solver does it (the lumped Schur diagonal and the FSSA
-        # translation mode, warpmic.stokes.fssa_schur), and FSSA with the lumped diagonal alone (before session 8)
-        for key, theta, mode in ((None, None, True), (0.5, 0.5, True), ("0.5 lumped", 0.5, False)):
+        runs = {}
+        for key in cases:
+            theta, band, mode = COST_CASES[key]
             fssa = None if theta is None else wm.FSSA(theta=theta, dt=wp.full(1, 10 * KYR, dtype=grid.scalar, device=device))
             solver = wm.StokesSolver(grid, gravity=(0.0, -10.0), bc={"bottom": "no_slip"}, method="multigrid", rtol=1e-8,
                                     precision=precision, schur_fssa=mode)
-            solver.solve(eta, density=rho, fssa=fssa)  # build the hierarchy, compile
-            cases[key] = (solver, fssa, [], [], [], [])
-        for _ in range(repeats):  # interleaved, so a change of the shared machine's load hits both alike
-            for theta, (solver, fssa, times, iterations, residuals, krylov_times) in cases.items():
+            solver.solve(eta, density=rho)  # build the system and the hierarchy, compile
+            solver.system.fssa_band = band
+            solver.solve(eta, density=rho, fssa=fssa)
+            _case_setup(solver, key)  # the mode object exists from the first FSSA solve on
+            solver.solve(eta, density=rho, fssa=fssa)
+            runs[key] = (solver, fssa, {"times": [], "cpu": [], "krylov": [], "iterations": [], "residuals": []})
+        loads = [os.getloadavg()[0]]
+        for _ in range(repeats):
+            for key, (solver, fssa, record) in runs.items():
                 wp.synchronize_device(device)
                 krylov.seconds = 0.0
-                start = time.perf_counter()
+                start, cpu = time.perf_counter(), time.process_time()
                 solution = solver.solve(eta, density=rho, fssa=fssa)
                 wp.synchronize_device(device)
-                times.append(time.perf_counter() - start)
-                krylov_times.append(krylov.seconds)
-                iterations.append(solution.iterations)
-                residuals.append(float(solution.residual))
+                record["times"].append(time.perf_counter() - start)
+                record["cpu"].append(time.process_time() - cpu)
+                record["krylov"].append(krylov.seconds)
+                record["iterations"].append(solution.iterations)
+                record["residuals"].append(float(solution.residual))
+            loads.append(os.getloadavg()[0])
         krylov.restore()
-        for key, (solver, fssa, times, iterations, residuals, krylov_times) in cases.items():
-            theta = None if key is None else 0.5
-            rows.append({"cells": f"{n}x{n}", "fssa": theta or 0.0, "schur": "lumped+mode" if key == 0.5 else "lumped",
-                         "iterations": int(np.median(iterations)),
-                         "seconds": float(np.median(times)), "seconds_min": float(np.min(times)),
-                         "krylov_seconds_min": float(np.min(krylov_times)) if krylov.wrapped else None,
-                         "setup_seconds_min": float(np.min(np.array(times) - np.array(krylov_times))) if krylov.wrapped else None,
-                         "repeats": repeats, "residual": max(residuals)})
-            print(f"cost {rows[-1]['cells']} θ = {theta} ({rows[-1]['schur']}): {rows[-1]['iterations']} iterations, "
-                  f"{rows[-1]['seconds']:.3f} s")
-        plain, stabilised, lumped = rows[-3], rows[-2], rows[-1]
-        lumped["iterations_ratio"] = lumped["iterations"] / plain["iterations"]
-        lumped["seconds_min_ratio"] = lumped["seconds_min"] / plain["seconds_min"]
-        stabilised["iterations_ratio"] = stabilised["iterations"] / plain["iterations"]
-        stabilised["seconds_ratio"] = stabilised["seconds"] / plain["seconds"]
-        stabilised["seconds_min_ratio"] = stabilised["seconds_min"] / plain["seconds_min"]
-        stabilised["seconds_per_iteration_ratio"] = ((stabilised["seconds_min"] / stabilised["iterations"])
-                                                     / (plain["seconds_min"] / plain["iterations"]))
-        if krylov.wrapped:
-            stabilised["krylov_seconds_min_ratio"] = stabilised["krylov_seconds_min"] / plain["krylov_seconds_min"]
-            stabilised["krylov_seconds_per_iteration_ratio"] = (stabilised["krylov_seconds_min_ratio"]
-                                                                / stabilised["iterations_ratio"])
-            plain.update(krylov_seconds_min_ratio=1.0, krylov_seconds_per_iteration_ratio=1.0)
-        plain.update(iterations_ratio=1.0, seconds_ratio=1.0, seconds_min_ratio=1.0, seconds_per_iteration_ratio=1.0)
-        print(f"cost {plain['cells']}: FSSA iterations x{stabilised['iterations_ratio']:.2f} (lumped diagonal alone "
-              f"x{lumped['iterations_ratio']:.2f}), time x{stabilised['seconds_ratio']:.2f} "
-              f"(fastest of {repeats}: x{stabilised['seconds_min_ratio']:.2f}), "
-              f"time per iteration x{stabilised['seconds_per_iteration_ratio']:.3f}"
-              + (f"; the Krylov loop alone x{stabilised['krylov_seconds_min_ratio']:.2f} "
-                 f"(x{stabilised['krylov_seconds_per_iteration_ratio']:.3f} an iteration)" if krylov.wrapped else ""))
+        first = len(rows)
+        for key, (solver, fssa, record) in runs.items():
+            times, krylov_times = np.array(record["times"]), np.array(record["krylov"])
+            bands = [int(getattr(level.system.fssa[1], "banded", 0)) for level in solver.preconditioner.levels] if fssa else []
+            rows.append({"cells": f"{n}x{n}", "case": key, "fssa": COST_CASES[key][0] or 0.0,
+                         "schur": "lumped+mode" if COST_CASES[key][2] and fssa else "lumped",
+                         "fssa_band": COST_CASES[key][1] if fssa else "", "banded_levels": "".join(map(str, bands)),
+                         "iterations": int(np.median(record["iterations"])),
+                         "seconds": float(np.median(times)), "seconds_min": float(times.min()),
+                         "cpu_seconds_min": float(np.min(record["cpu"])),
+                         "krylov_seconds_min": float(krylov_times.min()) if krylov.wrapped else None,
+                         "setup_seconds_min": float(np.min(times - krylov_times)) if krylov.wrapped else None,
+                         "repeats": repeats, "residual": max(record["residuals"]),
+                         "load_min": float(min(loads)), "load_max": float(max(loads))})
+        plain = next((row for row in rows[first:] if row["case"] == "plain"), None)
+        for row in rows[first:]:
+            if plain is None:
+                break
+            row["iterations_ratio"] = row["iterations"] / plain["iterations"]
+            for name in ("seconds", "seconds_min", "cpu_seconds_min", "krylov_seconds_min"):
+                if row.get(name) is not None:
+                    row[name + "_ratio"] = row[name] / plain[name]
+            if row.get("setup_seconds_min") is not None:
+                row["setup_seconds_extra"] = row["setup_seconds_min"] - plain["setup_seconds_min"]
+            print(f"cost {row['cells']} {row['case']:>6s}: {row['iterations']} iterations, fastest {row['seconds_min']:.3f} s "
+                  f"(x{row['seconds_min_ratio']:.3f}), CPU {row['cpu_seconds_min']:.3f} s (x{row['cpu_seconds_min_ratio']:.3f})"
+                  + (f", Krylov loop x{row['krylov_seconds_min_ratio']:.3f}, set-up {row['setup_seconds_extra']:+.3f} s"
+                     if krylov.wrapped else "") + f"; load {row['load_min']:.2f}-{row['load_max']:.2f}")
     meta = {**_common.metadata(device), "dtype": "float64", "part": "cost", "contrast": 1e6, "rtol": 1e-8, "precision": precision,
-            "multigrid": "StokesSolver(method='multigrid') defaults", "timing": "median and fastest of the repeats, after a warm-up solve"}
+            "multigrid": "StokesSolver(method='multigrid') defaults", "cases": {k: COST_CASES[k] for k in cases},
+            "timing": "median and fastest of the repeats (wall; cpu: process time), after a warm-up solve, cases interleaved",
+            "openblas_threads": os.environ.get("OPENBLAS_NUM_THREADS")}
     _common.write_table(_stem("cost" + ("" if sizes == [50] else "_" + "_".join(str(n) for n in sizes))
-                                  + ("" if precision == "working" else "_" + precision), meta), rows, meta,
+                                  + ("" if precision == "working" else "_" + precision) + "_s9b", meta), rows, meta,
+                        fieldnames=list(dict.fromkeys(k for row in rows for k in row)))
+
+
+def fssa_cost_loop(device, *, quick: bool, sizes: list[int] | None = None, steps: int = 10,
+                   cases: tuple[str, ...] = ("plain", "fused", "band")) -> None:
+    """The Stokes solves of the drunken sailor's own time loop (``examples/drunken_sailor.py``'s model, FSSA
+    θ = 0.5, sticky air 1e16, dt = 10 kyr, multigrid, n × 6n/5 cells, run by ``wm.Simulation``) for ``steps``
+    steps after a first (compile, hierarchy). The model's solver (case ``band``, the default) is wrapped so that
+    each of its solves is repeated, with the same coefficients and warm-start guess, by a solver per other case of
+    :data:`COST_CASES` (``plain``: the same solve without FSSA; dt = 10 kyr without FSSA is the unstable case, so
+    a run of its own would not share the flow); the order of the cases rotates from step to step. Wall and
+    process time of each solve (set-up included), FGMRES iterations per step."""
+    import os
+
+    scene = _common.load_scene("drunken_sailor")
+    sizes = sizes or ([32] if quick else [64, 128])
+    rows = []
+    for n in sizes:
+        model = scene.build(n, device=device, dt=10 * KYR, fssa=0.5, stokes={"method": "multigrid"})
+        sim = wm.Simulation(model, stop_iteration=steps + 1, units=wm.Units.geological())
+        sim.step()  # compile, build the model's solver
+        own = model._stokes_solver
+        solvers = {}
+        for key in cases:
+            theta, band, mode = COST_CASES[key]
+            solver = own if key == "band" else wm.StokesSolver(model.grid, gravity=model.gravity, bc=model.bc,
+                                                                 method="multigrid", schur_fssa=mode)
+            solvers[key] = (solver, theta is not None, band)
+        records = {key: {"wall": [], "cpu": [], "iterations": []} for key in cases}
+        original = own.solve
+        turn = [0]
+
+        def solve(viscosity, **kwargs):
+            order = list(solvers)
+            order = order[turn[0] % len(order):] + order[:turn[0] % len(order)]
+            turn[0] += 1
+            result = None
+            for key in order:
+                solver, stabilised, band = solvers[key]
+                arguments = dict(kwargs) if stabilised else {k: v for k, v in kwargs.items() if k != "fssa"}
+                run = original if solver is own else solver.solve
+                wp.synchronize_device(device)
+                start, cpu = time.perf_counter(), time.process_time()
+                solution = run(viscosity, **arguments)
+                wp.synchronize_device(device)
+                if records[key] is not None:
+                    records[key]["wall"].append(time.perf_counter() - start)
+                    records[key]["cpu"].append(time.process_time() - cpu)
+                    records[key]["iterations"].append(int(solution.iterations))
+                if solver.system is not None and solver.system.fssa_band != band:
+                    solver.system.fssa_band = band  # from its next solve on (the first built the system)
+                if records[key] is None and solver.preconditioner is not None:
+                    _case_setup(solver, key)  # from its next refresh on
+                if solver is own:
+                    result = solution
+            return result
+
+        own.solve = solve
+        saved = records
+        records = {key: None for key in cases}  # the first wrapped step builds the other solvers: not timed
+        sim.step()
+        records = saved
+        loads = [os.getloadavg()[0]]
+        for _ in range(steps):
+            sim.step()
+            loads.append(os.getloadavg()[0])
+        own.solve = original
+        first = len(rows)
+        for key, record in records.items():
+            rows.append({"cells": "x".join(str(c) for c in model.grid.cells), "case": key,
+                         "fssa": COST_CASES[key][0] or 0.0, "steps": steps,
+                         "iterations": int(np.sum(record["iterations"])),
+                         "iterations_per_step": " ".join(map(str, record["iterations"])),
+                         "stokes_seconds": float(np.sum(record["wall"])), "stokes_cpu_seconds": float(np.sum(record["cpu"])),
+                         "load_min": float(min(loads)), "load_max": float(max(loads))})
+        plain = next((row for row in rows[first:] if row["case"] == "plain"), None)
+        for row in rows[first:]:
+            if plain is not None:
+                for name in ("iterations", "stokes_seconds", "stokes_cpu_seconds"):
+                    row[name + "_ratio"] = row[name] / plain[name]
+            print(f"loop {row['cells']} {row['case']:>6s}: {steps} steps, {row['iterations']} iterations "
+                  f"({row['iterations_per_step']}), Stokes {row['stokes_seconds']:.2f} s, CPU {row['stokes_cpu_seconds']:.2f} s"
+                  + (f" (x{row['stokes_seconds_ratio']:.3f}, CPU x{row['stokes_cpu_seconds_ratio']:.3f})" if plain else "")
+                  + f"; load {row['load_min']:.2f}-{row['load_max']:.2f}")
+    meta = {**_common.metadata(device), "dtype": "float64", "part": "cost-loop", "steps": steps, "dt_kyr": 10,
+            "cases": {k: COST_CASES[k] for k in cases}, "scene": "examples/drunken_sailor.py build(n), FSSA 0.5, multigrid",
+            "timing": "each solve of the model's step repeated per case with the same arguments (wall, synchronised; "
+                      "cpu: process time), after a first step, the order rotating",
+            "openblas_threads": os.environ.get("OPENBLAS_NUM_THREADS")}
+    _common.write_table(_stem("cost_loop_" + "_".join(str(n) for n in sizes) + "_s9b", meta), rows, meta,
                         fieldnames=list(dict.fromkeys(k for row in rows for k in row)))
 
 
@@ -627,11 +783,179 @@ def _schur_spectrum(device, n: int, viscosity, density) -> list[dict]:
     return out
 
 
+def loop_stall(device, *, quick: bool, sizes: list[int] | None = None, step: int = 5, spectrum: bool = True) -> None:
+    """Why the warm-started FSSA solves of the drunken sailor's loop take 2-3 iterations more than the plain ones
+    (``--part loop-stall``): the scene (``examples/drunken_sailor.py``, θ 0.5, multigrid, n × 6n/5 cells,
+    ``--cost-sizes``, default 32) run ``step`` steps, the next step's solve captured (coefficients, warm-start
+    guess, assembled operator K, b). At that state: the model's multigrid solve again with the translation mode's
+    velocity u from 2 CG steps (default), 6 steps, or exact (scipy), without the mode, and with a near-exact
+    velocity solve (``inner_iterations=4``), and as session 9's first round solved it (case ``s9a``: the coarsest
+    level's dense inverse without the FSSA term), beside the same solves without FSSA; FGMRES (numpy) with the exact
+    A⁻¹ in the block-triangular preconditioner, lumped Ŝ⁻¹ with and without the mode, cold and warm; and
+    (``spectrum``) the smallest eigenvalues of Ŝ⁻¹S (exact S) with each eigenvector's lateral wavenumber k (its
+    row of largest weight against cos(kπx/L)) and its rows. Files ``free_surface_loop_stall_<n>_...``."""
+    import scipy.sparse.linalg as spla
+    from warpmic.stokes import fssa_schur
+    from warpmic.stokes.assembly import assemble
+
+    scene = _common.load_scene("drunken_sailor")
+    rows, spectra = [], []
+    for n in sizes or [32]:
+        model = scene.build(n, device=device, dt=10 * KYR, fssa=0.5, stokes={"method": "multigrid"})
+        sim = wm.Simulation(model, stop_iteration=step + 2, units=wm.Units.geological())
+        for _ in range(step):
+            sim.step()
+        own, captured = model._stokes_solver, {}
+        original = own.solve
+
+        def capture(viscosity, **kwargs):
+            solution = original(viscosity, **kwargs)
+            if not captured:
+                captured.update(viscosity=viscosity, kwargs=kwargs)
+            return solution
+
+        own.solve = capture
+        sim.step()
+        own.solve = original
+        viscosity, kwargs = captured["viscosity"], captured["kwargs"]
+        plain_kwargs = {k: v for k, v in kwargs.items() if k != "fssa"}
+        solution = original(viscosity, **kwargs)  # the state again (the step moved the markers, not this solve's inputs)
+        system, pre = own.system, own.preconditioner
+        nv = system.velocity_size
+        K = assemble(system).tocsc()
+        A, G, D, C = K[:nv, :nv].tocsc(), K[:nv, nv:], K[nv:, :nv], K[nv:, nv:]
+        b = system.zeros()
+        system.residual(system.zeros(), b)
+        b = b.numpy().astype(np.float64)
+        own._set_guess(kwargs.get("guess"))
+        guess = own._x.numpy().astype(np.float64).copy()
+        z = pre._fssa_mode.z.numpy().astype(np.float64).ravel()
+        lumped = pre.schur_inv.numpy().astype(np.float64).ravel()
+        lu = spla.splu(A)
+        u_exact = -lu.solve(G @ z)
+        cells = "x".join(str(c) for c in model.grid.cells)
+
+        def live(label, *, steps=None, exact=False, mode=True, inner=None, s9a=False, cg=False):
+            saved = fssa_schur.STEPS, fssa_schur.TranslationMode._velocity, pre.schur_fssa, pre._inner_option
+            setup = getattr(fssa_schur, "SETUP", None)
+            if s9a:
+                _emulate_s9a(own)
+                fssa_schur.SETUP = "cg"
+            if cg or steps is not None:
+                fssa_schur.SETUP = "cg"
+            if steps is not None:
+                fssa_schur.STEPS = steps
+            if exact:
+                fssa_schur.TranslationMode._velocity = lambda self, pre, top: self._u.assign(u_exact)
+            pre.schur_fssa, pre._inner_option, pre._fssa_mode_work, pre._tape = mode, inner, None, None
+            try:
+                result = original(viscosity, **kwargs)
+            finally:
+                fssa_schur.STEPS, fssa_schur.TranslationMode._velocity, pre.schur_fssa, pre._inner_option = saved
+                pre._fssa_mode_work, pre._tape = None, None
+                if setup is not None:
+                    fssa_schur.SETUP = setup
+                for level in pre.levels[1:]:
+                    level.system._emulate_s9a = False
+            return result
+
+        cases = [("FSSA, mode u from level 1 (default)", lambda: solution),
+                 ("FSSA, mode u by 2 CG steps", lambda: live("cg", cg=True)),
+                 ("FSSA, session 9a: the coarsest inverse without the FSSA term", lambda: live("s9a", s9a=True)),
+                 ("FSSA, mode u by 6 CG steps", lambda: live("6", steps=6)),
+                 ("FSSA, mode u exact", lambda: live("exact", exact=True)),
+                 ("FSSA, lumped alone", lambda: live("lumped", mode=False)),
+                 ("FSSA, mode, inner_iterations=4", lambda: live("inner", inner=4))]
+        for inner in (None, 4):
+            other = wm.StokesSolver(model.grid, gravity=model.gravity, bc=model.bc, method="multigrid",
+                                    **({} if inner is None else {"inner_iterations": inner}))
+            cases.append((f"plain{'' if inner is None else ', inner_iterations=4'}",
+                          lambda other=other: other.solve(viscosity, **plain_kwargs)))
+        for label, run in cases:
+            result = run()
+            rows.append({"cells": cells, "step": step + 1, "solver": "multigrid FGMRES", "case": label,
+                         "iterations": int(result.iterations), "warm": bool(result.warm_started),
+                         "history": " ".join(f"{h:.3g}" for h in result.residuals[:12])})
+            print(f"loop-stall {cells} {label}: {result.iterations} iterations; {rows[-1]['history']}", flush=True)
+        # the same problem without FSSA, assembled (a solver of its own: the plain coefficients)
+        plain = wm.StokesSolver(model.grid, gravity=model.gravity, bc=model.bc, method="multigrid")
+        plain.solve(viscosity, **plain_kwargs)
+        Kp = assemble(plain.system).tocsc()
+        lumped_p = plain.preconditioner.schur_inv.numpy().astype(np.float64).ravel()
+        lu_p = spla.splu(Kp[:nv, :nv].tocsc())
+        schur = {"FSSA": (K, lu, lumped, G, D, C), "plain": (Kp, lu_p, lumped_p, Kp[:nv, nv:], Kp[nv:, :nv], Kp[nv:, nv:])}
+        S = {key: C_.toarray() - D_ @ lu_.solve(G_.toarray()) for key, (_, lu_, _, G_, D_, C_) in schur.items()}
+        energy = float(z @ S["FSSA"] @ z)
+        for key, with_mode in (("plain", False), ("FSSA", False), ("FSSA", True)):
+            K_, lu_, lumped_, G_, _, _ = schur[key]
+            for start, x0 in (("cold", np.zeros_like(guess)), ("warm", guess)):
+                history = _exact_fgmres(K_, lu_, lumped_, G_, nv, b, x0, z if with_mode else None, energy, 25)
+                tolerance = 1e-8  # the model's rtol, relative to F(0) as the solver's r0
+                reached = np.flatnonzero(history <= tolerance)
+                rows.append({"cells": cells, "step": step + 1, "solver": "GMRES, exact A⁻¹ (numpy)",
+                             "case": f"{key}{', mode' if with_mode else ''}, {start}",
+                             "iterations": int(reached[0]) if reached.size else -1, "warm": start == "warm",
+                             "history": " ".join(f"{h:.3g}" for h in history[:12])})
+                print(f"loop-stall {cells} exact A {rows[-1]['case']}: {rows[-1]['iterations']}; {rows[-1]['history']}", flush=True)
+        if spectrum:
+            ny = model.grid.cells[1]
+            x = (np.arange(n) + 0.5) / n
+            for key, with_mode in (("plain", False), ("FSSA", False), ("FSSA", True)):
+                M = schur[key][2][:, None] * S[key]
+                if with_mode:
+                    M = M + np.outer(z, z @ S[key]) / energy
+                values, vectors = np.linalg.eig(M)
+                order = np.argsort(np.abs(values))[1:8]  # [0]: the constant pressure
+                entry = {"cells": cells, "case": key + (", mode" if with_mode else ""), "eigenvalues": [], "k": [], "rows": []}
+                for i in order:
+                    v = vectors[:, i].real.reshape(n, ny)
+                    peak = int(np.argmax(np.abs(v).sum(axis=0)))
+                    profile = v[:, peak]
+                    fit = [abs(np.cos(k * np.pi * x) @ profile) / np.linalg.norm(np.cos(k * np.pi * x)) for k in range(6)]
+                    entry["eigenvalues"].append(round(float(values[i].real), 4))
+                    entry["k"].append(int(np.argmax(fit)))
+                    entry["rows"].append(peak)
+                spectra.append(entry)
+                print(f"loop-stall spectrum {entry}", flush=True)
+    meta = {**_common.metadata(device), "dtype": "float64", "part": "loop-stall", "step": step + 1,
+            "scene": "examples/drunken_sailor.py build(n), FSSA 0.5, dt 10 kyr, multigrid", "spectrum": spectra,
+            "surface_row": "the surface at 5/6 of the height (row 5·ny/6), the lid/mantle interface near 2/3"}
+    _common.write_table(_stem("loop_stall_" + "_".join(str(n) for n in (sizes or [32])), meta), rows, meta,
+                        fieldnames=list(dict.fromkeys(k for row in rows for k in row)))
+
+
+def _exact_fgmres(K, lu, lumped, G, nv: int, b: np.ndarray, x0: np.ndarray, z, energy: float, iterations: int) -> np.ndarray:
+    """‖b − K x_j‖/‖b‖ of right-preconditioned GMRES from x0 (numpy, no restart), P⁻¹ the block-triangular
+    preconditioner with the exact velocity solve (``lu``: A's LU) and Ŝ⁻¹ = diag(lumped) (+ z zᵀ/E where z)."""
+    def precondition(r):
+        p = lumped * r[nv:]
+        if z is not None:
+            p = p + z * (z @ r[nv:]) / energy
+        return np.concatenate([lu.solve(r[:nv] - G @ p), p])
+
+    r = b - K @ x0
+    beta, scale = np.linalg.norm(r), np.linalg.norm(b)
+    V, H, history = [r / beta], np.zeros((iterations + 1, iterations)), [beta / scale]
+    for j in range(iterations):
+        w = K @ precondition(V[j])
+        for _ in range(2):  # classical Gram-Schmidt, twice
+            h = np.array([v @ w for v in V])
+            H[: j + 1, j] += h
+            w = w - sum(c * v for c, v in zip(h, V))
+        H[j + 1, j] = np.linalg.norm(w)
+        V.append(w / H[j + 1, j])
+        e1 = np.zeros(j + 2)
+        e1[0] = beta
+        y = np.linalg.lstsq(H[: j + 2, : j + 1], e1, rcond=None)[0]
+        history.append(np.linalg.norm(e1 - H[: j + 2, : j + 1] @ y) / scale)
+    return np.array(history)
+
+
 def main() -> None:
     parser = argparse.ArgumentParser(description=__doc__.split("\n\n")[0])
     parser.add_argument("--device", default="cpu")
     parser.add_argument("--quick", action="store_true", help="small grids, short runs (CPU-sized)")
-    parser.add_argument("--part", choices=("sailor", "relaxation", "cost", "schur", "case2", "case2-summary", "modes", "modes-report"),
+    parser.add_argument("--part", choices=("sailor", "relaxation", "cost", "cost-loop", "loop-stall", "schur", "case2", "case2-summary", "modes", "modes-report"),
                         action="append",
                         help="which part (repeatable; default all)")
     parser.add_argument("--until", type=float, default=None, help="drunken sailor: model time [Myr] of the 10 kyr cases")
@@ -653,6 +977,10 @@ def main() -> None:
     parser.add_argument("--spectrum-size", type=int, default=None,
                         help="schur: the n x n grid of the assembled Schur spectra (default 32 if a size ≤ 48 is asked; 0: none)")
     parser.add_argument("--repeats", type=int, default=3, help="cost: timed solves per case (default 3)")
+    parser.add_argument("--cost-cases", nargs="+", choices=tuple(COST_CASES), default=None,
+                        help="cost: which solves (default plain fused band: without FSSA, the session-8 fused term, its band)")
+    parser.add_argument("--stall-step", type=int, default=5, help="loop-stall: steps before the studied solve (default 5)")
+    parser.add_argument("--cost-steps", type=int, default=10, help="cost-loop: timed steps (default 10)")
     parser.add_argument("--cost-precision", choices=("working", "mixed"), default="working",
                         help="cost: the multigrid's precision (mixed: the V-cycle in float32; files named _mixed)")
     parser.add_argument("--stokes", default=None, help="case 2: the Stokes method (default multigrid on CUDA, direct on the CPU)")
@@ -669,7 +997,13 @@ def main() -> None:
     if "case2-summary" in parts:
         case2_summary(device)
     if "cost" in parts:
-        fssa_cost(device, quick=args.quick, sizes=args.cost_sizes, repeats=args.repeats, precision=args.cost_precision)
+        fssa_cost(device, quick=args.quick, sizes=args.cost_sizes, repeats=args.repeats, precision=args.cost_precision,
+                  cases=tuple(args.cost_cases or ("plain", "fused", "band")))
+    if "cost-loop" in parts:
+        fssa_cost_loop(device, quick=args.quick, sizes=args.cost_sizes, steps=args.cost_steps,
+                       cases=tuple(args.cost_cases or ("plain", "fused", "band")))
+    if "loop-stall" in parts:
+        loop_stall(device, quick=args.quick, sizes=args.cost_sizes, step=args.stall_step, spectrum=args.spectrum_size != 0)
     if "schur" in parts:
         schur_study(device, quick=args.quick, sizes=args.cost_sizes, spectrum_size=args.spectrum_size)
     if "sailor" in parts:

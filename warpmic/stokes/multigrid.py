@@ -103,6 +103,9 @@ beats the lumped diagonal here and the default stays.
 FSSA (option ``schur_fssa``, default True; issue 13, :mod:`.fssa_schur`): with the FSSA term on, the lumped diagonal
 gets a rank-one correction along the pressure of a rigid translation (z = the cell density), which the diagonal
 overestimates ~15-fold, with the mode's exact velocity; FSSA off, the preconditioner is bit for bit the plain one.
+``schur_fssa="reuse"`` keeps the mode across every refresh while the coefficients stay within ``reuse_tolerance``
+(as ``refresh(reuse=True)`` does for it; a time loop then skips its set-up, and a restart repeats a run only to
+the solve tolerance).
 
 Refresh in a Picard loop: ``refresh(reuse=True)`` (``StokesSolver.solve(reuse_setup=True)``) keeps
 the coarsest inverse and the deflation while the viscosity moved by at most ``reuse_tolerance``
@@ -202,7 +205,9 @@ def fssa_target(source: StokesSystem, target: StokesSystem, d: int) -> wp.array 
 def coarsen_fssa(fine: StokesSystem, coarse: StokesSystem) -> None:
     """The restricted FSSA term on a coarse level: the density at each v_d location coarsened like
     the viscosity (tent-weighted arithmetic mean, on the device), the same θ, Δt (the fine level's
-    device arrays, shared) and gravity; off where the fine level has it off."""
+    device arrays, shared by the operator, and copied into the coarse system's own for its assembled
+    block, :meth:`StokesSystem.fssa_host`) and gravity; off where the fine level has it off. Its FSSA band
+    (:meth:`StokesSystem.update_fssa_band`) from the coarse density, with the fine level's ``fssa_band`` choice."""
     fg, cg = fine.grid, coarse.grid
     veci = wp.types.vector(fg.dim, wp.int32)
     kernel = MK.coarsen_kernel(fg.dim, fg.scalar)
@@ -216,6 +221,13 @@ def coarsen_fssa(fine: StokesSystem, coarse: StokesSystem) -> None:
                   inputs=[fine.fssa_density[d], x0, fg.vec(*fg.spacing), veci(*fg.shape(at)), X0, cg.vec(*cg.spacing),
                           0, coarse.fssa_density[d]])
         c.density, c.theta, c.dt, c.gravity, c.enabled = coarse.fssa_density[d], f.theta, f.dt, f.gravity, 1
+    if coarse.fssa_enabled:  # θ and Δt into the coarse system's own arrays too (device copies): what its
+        # fssa_host() reads, so the coarsest level's assembled dense inverse carries the term (before
+        # session 9b they stayed 0 there, and the dense coarse solve was that of the operator without FSSA)
+        wp.copy(coarse.fssa_theta, fine.fssa_theta)
+        wp.copy(coarse.fssa_dt, fine.fssa_dt)
+    coarse.fssa_band = fine.fssa_band  # the band of the coarse density, or the fused term, as on the fine level
+    coarse.update_fssa_band()
 
 
 def homogeneous_bc(system: StokesSystem) -> dict[str, str]:
@@ -518,11 +530,14 @@ class MultigridPreconditioner:
                  inner_iterations: int | None = None, smoothing_growth: int = 1, deflate: bool | str = "auto",
                  use_cuda_graph: bool = True, precision: str = "working", fused: bool = False,
                  reuse_tolerance: float = 0.1, schur: str = "lumped", schur_cycles: int = 4,
-                 schur_fssa: bool = True, edge_blocks: bool = True, coarse: str = "rediscretised") -> None:
+                 schur_fssa: bool | str = True, edge_blocks: bool = True, coarse: str = "rediscretised") -> None:
         if coarse not in COARSE:
             raise ValueError(f"coarse must be one of {COARSE}, got {coarse!r}")
         self.coarse = coarse
-        self.schur_fssa = bool(schur_fssa)  # with FSSA on: the lumped Ŝ⁻¹ plus its translation mode (.fssa_schur)
+        if schur_fssa not in (True, False, "reuse"):
+            raise ValueError(f"schur_fssa must be True, False or 'reuse', got {schur_fssa!r}")
+        # with FSSA on: the lumped Ŝ⁻¹ plus its translation mode (.fssa_schur); "reuse": kept across every refresh
+        self.schur_fssa = schur_fssa if schur_fssa == "reuse" else bool(schur_fssa)
         if edge_blocks not in (True, False):
             raise ValueError(f"edge_blocks must be True or False, got {edge_blocks!r}")
         self.edge_blocks = bool(edge_blocks)
@@ -723,15 +738,17 @@ class MultigridPreconditioner:
             if self._stale(self._edge_eta, eta, reuse):
                 self._setup_edge_blocks()
                 self._edge_eta = {at: v.copy() for at, v in eta.items()}
-        self._fssa_mode = fssa_schur.refresh_mode(self)  # None without FSSA (issue 13); after the edge blocks: its
-        # V-cycle PCG for u = −A⁻¹Gz uses them
         self._tape = None  # the recorded launches carry this refresh's Chebyshev coefficients
-        baked = (self.deflation_setups, self._deflation is None, self._fssa_mode is None,
+        baked = (self.deflation_setups, self._deflation is None, not fssa_schur.applies(self),
+                 tuple(level.system.fssa_band_key() for level in self.levels),  # FSSA band lists (their launch sizes)
                  self.edge_setups, self._edge is None)
         if not self._device_coefficients or baked != self._baked:  # graphs holding these launches: captured again
             self._graph = None
             self.generation = getattr(self, "generation", 0) + 1
             self._baked = baked
+        self._fssa_mode = None
+        self._fssa_mode = fssa_schur.refresh_mode(self, reuse=reuse)  # None without FSSA (issue 13); last: its set-up
+        # applies this refreshed preconditioner (edge blocks, deflation), recorded or captured as the FGMRES replays it
 
     # ------------------------------------------------------------------ setup
     def _schur_scaling(self) -> None:
