@@ -93,3 +93,42 @@ def test_sailor_loop_solves_converge_like_the_plain_ones(device):
     finally:
         multigrid.coarsen_fssa = base
     assert broken.iterations >= fixed.iterations + 2, (broken.iterations, fixed.iterations)
+
+
+def test_coarsest_inverse_kept_while_the_fssa_term_moves_within_the_reuse_tolerance(device):
+    # refresh(reuse=True) (the Picard solves of a step) keeps the coarsest dense inverse while θΔt and the coarse
+    # FSSA densities moved by at most reuse_tolerance (0.1) since it was computed, as for the viscosity, and
+    # computes it again beyond (session 9c; before, every refresh with FSSA on inverted again, so the first
+    # assertion fails there). Without reuse it is always computed again (restarts bit for bit).
+    solver, _ = _column_solver(device, 32)
+    pre, system = solver.preconditioner, solver.system
+    coarsest = pre.levels[-1]
+    d = 1  # gravity along y: the v_y density carries the term
+    rho0, theta0 = system.fssa_density[d].numpy().copy(), float(system.fssa_theta.numpy()[0])
+
+    def refresh(scale_rho, scale_theta, reuse=True):
+        count, before = pre.inversions, coarsest.dense.numpy().copy()
+        system.fssa_density[d].assign(rho0 * scale_rho)
+        system.fssa_theta.fill_(theta0 * scale_theta)
+        system.update_fssa_band()
+        pre.refresh(reuse=reuse)
+        kept = pre.inversions == count
+        assert not kept or np.array_equal(before, coarsest.dense.numpy())  # kept: the same inverse
+        return kept
+
+    assert refresh(1.0, 1.0)  # nothing moved
+    assert refresh(1.05, 1.0)  # the density by 5 % of its largest value
+    assert refresh(1.0, 1.05)  # θΔt by 5 %
+    assert not refresh(1.2, 1.0)  # the density by 20 % of the inverted one: inverted again
+    assert refresh(1.25, 1.0)  # 1.25/1.2: 4 % from the new one
+    assert not refresh(1.25, 1.5)  # θΔt by 50 %
+    assert not refresh(1.25, 1.5, reuse=False)  # no reuse: always (here with the same coefficients)
+    # the recomputed inverse is that of the moved operator
+    block = velocity_block(coarsest.system).toarray()
+    x = np.random.default_rng(4).standard_normal(block.shape[0])
+    assert np.linalg.norm(coarsest.dense.numpy() @ (block @ x) - x) <= 1e-8 * np.linalg.norm(x)
+    assert not refresh(1.25, 0.0)  # θ = 0: θΔt moved by 100 %
+    system.clear_fssa()  # the term switched off: inverted again (the block without it)
+    count = pre.inversions
+    pre.refresh(reuse=True)
+    assert pre.inversions == count + 1

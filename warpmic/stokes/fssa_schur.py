@@ -69,7 +69,8 @@ from .._kernels import multigrid_kernels as MK
 from .._kernels.surface_kernels import translation_mode_kernels
 from . import _tape as tape
 
-__all__ = ["TranslationMode", "refresh_mode", "applies", "STEPS", "SETUP", "COARSE_LEVEL", "SMOOTHING"]
+__all__ = ["TranslationMode", "refresh_mode", "applies", "coarse_term", "coarse_term_moved", "STEPS", "SETUP",
+           "COARSE_LEVEL", "SMOOTHING"]
 
 STEPS = 2
 """Conjugate-gradient steps (V-cycle preconditioned) for u and E at each refresh, set-up ``"cg"`` (module doc)."""
@@ -140,9 +141,7 @@ class TranslationMode:
         tolerance = pre.reuse_tolerance
         theta_dt, z, eta = self._coefficients(self._z_now)
         old_theta_dt, old_z, old_eta = self._basis
-        if not abs(theta_dt - old_theta_dt) <= tolerance * abs(old_theta_dt):
-            return False
-        if not float(np.max(np.abs(z - old_z))) <= tolerance * float(np.max(np.abs(old_z))):
+        if not _within(old_theta_dt, theta_dt, tolerance) or not _within(old_z, z, tolerance):
             return False
         return not pre._stale(old_eta, eta, True)
 
@@ -299,6 +298,41 @@ def refresh_mode(preconditioner, *, reuse: bool = False) -> TranslationMode | No
         preconditioner._fssa_mode = mode  # what the set-up's applications record (zᵀ0 = 0: they add nothing)
         mode.setup()
     return mode
+
+
+def _within(old, new, tolerance: float) -> bool:
+    """Whether ``new`` (a number or an array) moved from ``old`` by at most ``tolerance`` relative: its largest
+    change against the largest |old|."""
+    old, new = np.asarray(old, dtype=np.float64), np.asarray(new, dtype=np.float64)
+    if old.shape != new.shape:
+        return False
+    return bool(np.max(np.abs(new - old), initial=0.0) <= tolerance * np.max(np.abs(old), initial=0.0))
+
+
+def coarse_term(system) -> tuple | None:
+    """The FSSA term of a (coarse) system as its assembled block reads it: (θΔt, [ρ_d or None per component])
+    host copies (:meth:`~.system.StokesSystem.fssa_host`), None when it is off. What
+    :func:`coarse_term_moved` compares for the coarsest level's dense inverse."""
+    host = system.fssa_host()
+    return None if host is None else (host[0], host[1])
+
+
+def coarse_term_moved(saved: tuple | None, now: tuple | None, tolerance: float, reuse: bool) -> bool:
+    """Whether the coarsest level's dense inverse, computed with the FSSA term ``saved`` (:func:`coarse_term`),
+    must be computed again for the term ``now``: always without ``reuse``; with it, when the term was switched
+    on or off, or θΔt or some component's density moved by more than ``tolerance`` (relative, as
+    :meth:`TranslationMode.current`: the largest change against the largest value). The inverse only
+    preconditions (as with the viscosity's ``reuse_tolerance``), so a kept one changes iterations, never the
+    solution. Until session 9c the inverse was computed again at every refresh while FSSA was on (the
+    Picard solves of a step, whose FSSA density and θΔt do not move, each paid for one)."""
+    if not reuse or (saved is None) != (now is None):
+        return True
+    if now is None:
+        return False
+    if not _within(saved[0], now[0], tolerance) or len(saved[1]) != len(now[1]):
+        return True
+    return any((old is None) != (new is None) or (new is not None and not _within(old, new, tolerance))
+               for old, new in zip(saved[1], now[1]))
 
 
 def applies(preconditioner) -> bool:

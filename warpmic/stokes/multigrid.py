@@ -640,13 +640,16 @@ class MultigridPreconditioner:
         coarsest = self.levels[-1]
         if self._cycle32 is None and coarsest.system.velocity_size <= 4 * self.coarsest_size:
             eta = {at: v.copy() for at, v in coarsest.system.eta_np.items()}  # a few thousand values
-            if coarsest.dense is None or coarsest.system.fssa_enabled or self._stale(self._inverted_eta, eta, reuse):
+            term = fssa_schur.coarse_term(coarsest.system)  # its FSSA term (issue 13): kept within reuse_tolerance too
+            if (coarsest.dense is None or self._stale(self._inverted_eta, eta, reuse)
+                    or fssa_schur.coarse_term_moved(self.__dict__.get("_inverted_fssa"), term, self.reuse_tolerance, reuse)):
                 A_inv = dense_inverse(velocity_block(coarsest.system).toarray()).astype(grid.dtype)
                 if coarsest.dense is None:
                     coarsest.dense = wp.array(A_inv, dtype=grid.scalar, device=grid.device)
                 else:
                     coarsest.dense.assign(A_inv)
                 self._inverted_eta = eta
+                self._inverted_fssa = term
                 self.inversions += 1
         if self._cycle32 is None:
             # from the last refresh's vectors: a viscosity update moves λ_max little (measured below)
