@@ -611,7 +611,7 @@ def fssa_cost(device, *, quick: bool, sizes: list[int] | None = None, repeats: i
 
 
 def fssa_cost_loop(device, *, quick: bool, sizes: list[int] | None = None, steps: int = 10,
-                   cases: tuple[str, ...] = ("plain", "fused", "band")) -> None:
+                   cases: tuple[str, ...] = ("plain", "fused", "band"), suffix: str = "") -> None:
     """The Stokes solves of the drunken sailor's own time loop (``examples/drunken_sailor.py``'s model, FSSA
     θ = 0.5, sticky air 1e16, dt = 10 kyr, multigrid, n × 6n/5 cells, run by ``wm.Simulation``) for ``steps``
     steps after a first (compile, hierarchy). The model's solver (case ``band``, the default) is wrapped so that
@@ -695,8 +695,9 @@ def fssa_cost_loop(device, *, quick: bool, sizes: list[int] | None = None, steps
             "cases": {k: COST_CASES[k] for k in cases}, "scene": "examples/drunken_sailor.py build(n), FSSA 0.5, multigrid",
             "timing": "each solve of the model's step repeated per case with the same arguments (wall, synchronised; "
                       "cpu: process time), after a first step, the order rotating",
+            "coarsest_symmetric": bool(suffix),
             "openblas_threads": os.environ.get("OPENBLAS_NUM_THREADS")}
-    _common.write_table(_stem("cost_loop_" + "_".join(str(n) for n in sizes) + "_s9b", meta), rows, meta,
+    _common.write_table(_stem("cost_loop_" + "_".join(str(n) for n in sizes) + "_s9b" + suffix, meta), rows, meta,
                         fieldnames=list(dict.fromkeys(k for row in rows for k in row)))
 
 
@@ -983,6 +984,9 @@ def main() -> None:
     parser.add_argument("--cost-steps", type=int, default=10, help="cost-loop: timed steps (default 10)")
     parser.add_argument("--cost-precision", choices=("working", "mixed"), default="working",
                         help="cost: the multigrid's precision (mixed: the V-cycle in float32; files named _mixed)")
+    parser.add_argument("--coarsest-symmetric", action="store_true",
+                        help="cost-loop experiment (session 9c): the coarsest dense inverse of the block's symmetric part "
+                             "(Cholesky; the FSSA block is LU-inverted) for every solver; files named _sym")
     parser.add_argument("--stokes", default=None, help="case 2: the Stokes method (default multigrid on CUDA, direct on the CPU)")
     parser.add_argument("--cells", type=int, nargs=2, default=None,
                         help="case 2: cells (x, y) with sticky air (default 56 160; --quick 28 80; the wall 7/8 of y)")
@@ -1000,8 +1004,13 @@ def main() -> None:
         fssa_cost(device, quick=args.quick, sizes=args.cost_sizes, repeats=args.repeats, precision=args.cost_precision,
                   cases=tuple(args.cost_cases or ("plain", "fused", "band")))
     if "cost-loop" in parts:
+        if args.coarsest_symmetric:  # the plain block is symmetric already: 0.5 (A + Aᵀ) = A bit for bit there
+            from warpmic.stokes import multigrid
+
+            inverse = multigrid.dense_inverse
+            multigrid.dense_inverse = lambda A: inverse(0.5 * (A + A.T))
         fssa_cost_loop(device, quick=args.quick, sizes=args.cost_sizes, steps=args.cost_steps,
-                       cases=tuple(args.cost_cases or ("plain", "fused", "band")))
+                       cases=tuple(args.cost_cases or ("plain", "fused", "band")), suffix="_sym" if args.coarsest_symmetric else "")
     if "loop-stall" in parts:
         loop_stall(device, quick=args.quick, sizes=args.cost_sizes, step=args.stall_step, spectrum=args.spectrum_size != 0)
     if "schur" in parts:
