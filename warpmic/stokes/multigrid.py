@@ -522,6 +522,7 @@ class MultigridPreconditioner:
     _edge_eta = None  # the viscosities of the last stiff-edge set-up (``reuse``)
     edge_setups = 0  # stiff-edge set-ups that found blocks (graphs holding none survive a refresh)
     coarse = "rediscretised"
+    _inverted_fssa = None  # the coarsest level's FSSA term when its inverse was computed (fssa_schur.coarse_term)
     _galerkin = None  # the Galerkin coarse matrices (.galerkin.GalerkinHierarchy) with coarse="galerkin"
 
     def __init__(self, system: StokesSystem, *, smoothing_steps: int = 4, coarsest_size: int = 1500,
@@ -706,7 +707,9 @@ class MultigridPreconditioner:
         coarsest = self.levels[-1]
         if self._cycle32 is None and coarsest.system.velocity_size <= 4 * self.coarsest_size:
             eta = {at: v.copy() for at, v in coarsest.system.eta_np.items()}  # a few thousand values
-            if coarsest.dense is None or coarsest.system.fssa_enabled or self._stale(self._inverted_eta, eta, reuse):
+            term = fssa_schur.coarse_term(coarsest.system)  # its FSSA term (issue 13): kept within reuse_tolerance too
+            if (coarsest.dense is None or self._stale(self._inverted_eta, eta, reuse)
+                    or fssa_schur.coarse_term_moved(self._inverted_fssa, term, self.reuse_tolerance, reuse)):
                 block = velocity_block(coarsest.system) if coarsest.matrix is None else coarsest.matrix.scipy()
                 A_inv = dense_inverse(block.toarray()).astype(grid.dtype)
                 if coarsest.dense is None:
@@ -714,6 +717,7 @@ class MultigridPreconditioner:
                 else:
                     coarsest.dense.assign(A_inv)
                 self._inverted_eta = eta
+                self._inverted_fssa = term
                 self.inversions += 1
         if self._cycle32 is None:
             # from the last refresh's vectors: a viscosity update moves λ_max little (measured below)
