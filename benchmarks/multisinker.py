@@ -55,6 +55,7 @@ from __future__ import annotations
 import argparse
 import csv
 import datetime
+import os
 import sys
 import time
 from pathlib import Path
@@ -90,8 +91,10 @@ def _direct_fits(dim: int, n: int) -> bool:
 
 
 def solve_case(dim: int, n: int, count: int, contrast: float, method: str, device, dtype, *, rtol: float = 1e-8,
-               max_iterations: int = 500, seed: int = 0):
-    """One solve: (row dict, solution or None)."""
+               max_iterations: int = 500, seed: int = 0, restart: int | None = None):
+    """One solve: (row dict, solution or None). ``restart``: the FGMRES restart length (default: what
+    24 GB hold, at most 100; 3D 128³ in float64 holds 13.5 GB of Krylov vectors at 100, more than a
+    shared 23 GB CPU host gives: ``--restart 48`` changes nothing where a solve needs fewer iterations)."""
     import warnings
 
     scene = MultiSinker(dim, count, contrast=contrast, radius=RADIUS[dim], seed=seed)
@@ -99,19 +102,29 @@ def solve_case(dim: int, n: int, count: int, contrast: float, method: str, devic
     options = dict(METHOD_OPTIONS[method])
     if options["method"] != "direct":
         options["max_iterations"] = max_iterations
-    row = dict(dim=dim, n=n, sinkers=count, contrast=contrast, method=method)
+        if restart is not None:
+            options["restart"] = restart
+    row = dict(dim=dim, n=n, sinkers=count, contrast=contrast, method=method, restart=restart or "")
     start = time.perf_counter()
     try:
         with warnings.catch_warnings():
             warnings.simplefilter("ignore", wm.stokes.StokesFloorWarning)
             sol = wm.solve_stokes(grid, viscosity=scene.viscosity, density=scene.density, rtol=rtol, **options)
         row.update(converged=True, iterations=sol.iterations, seconds=sol.seconds, residual=sol.residual,
-                   stop=sol.stop_reason)
+                   stop=sol.stop_reason, **reach_counts(sol.residuals), load=os.getloadavg()[0])
         return row, sol
     except wm.StokesError as error:
         row.update(converged=False, iterations=error.iterations, seconds=time.perf_counter() - start,
-                   residual=error.residuals[-1], stop="failed")
+                   residual=error.residuals[-1], stop="failed", **reach_counts(error.residuals), load=os.getloadavg()[0])
         return row, None
+
+
+def reach_counts(residuals, thresholds=(1e-4, 1e-6)) -> dict:
+    """The first iteration whose relative residual ‖r‖/‖b‖ is at or below each threshold (-1: never), from
+    a solve's residual history: a count that the rounding floor (where a stiff field raises it above
+    rtol) does not move."""
+    history = np.asarray(residuals, dtype=float)
+    return {f"it_{t:.0e}": int(np.argmax(history <= t)) if np.any(history <= t) else -1 for t in thresholds}
 
 
 def velocity_error(sol, ref) -> float:
@@ -153,7 +166,7 @@ def run(args) -> list[dict]:
         for method in methods:
             if method == "multigrid_plain" and not args.all_plain and count != 8:
                 continue  # the previous default fails after 500 iterations from 1e4 on: one count for the table
-            row, sol = solve_case(dim, n, count, contrast, method, device, dtype)
+            row, sol = solve_case(dim, n, count, contrast, method, device, dtype, restart=args.restart)
             row["err_v"] = velocity_error(sol, ref) if sol is not None and ref is not None else float("nan")
             rows.append(row)
             _print(row)
@@ -206,10 +219,8 @@ def sphere_rows(args) -> list[dict]:
                         rows.append(row)
                         _print(row)
                         continue
-                history = np.array(sol.residuals)
-                reach = {f"it_{t:.0e}": int(np.argmax(history <= t)) if np.any(history <= t) else -1 for t in (1e-4, 1e-6)}
                 row = dict(base, converged=True, iterations=sol.iterations, seconds=sol.seconds, residual=sol.residual,
-                           stop=sol.stop_reason, speed=sinking_speed(sol, phi_z), **reach)
+                           stop=sol.stop_reason, speed=sinking_speed(sol, phi_z), **reach_counts(sol.residuals))
                 if args.sphere_cost:
                     row.update(preconditioner_cost(grid, viscosity, density, options))
                 rows.append(row)
@@ -304,7 +315,7 @@ def write(rows: list[dict], args) -> Path:
     meta = metadata(device)
     meta.update(dtype=args.dtype, rtol=1e-8, radius=RADIUS)
     keys = ["dim", "n", "sinkers", "contrast", "method", "converged", "iterations", "seconds", "residual", "stop", "err_v",
-            "speed", "options", "it_1e-04", "it_1e-06", "step", "refresh_seconds", "inversions"]
+            "speed", "options", "it_1e-04", "it_1e-06", "load", "restart", "step", "refresh_seconds", "inversions"]
     with open(stem.with_suffix(".csv"), "w", newline="") as f:
         for k, v in meta.items():
             f.write(f"# {k}: {v}\n")
@@ -386,6 +397,8 @@ def main() -> None:
     parser.add_argument("--refresh-sizes", default=None,
                         help="instead: the refresh cost of a Picard-like loop at these 2D sizes, e.g. 32,64")
     parser.add_argument("--suffix", default="", help="appended to the result files' names")
+    parser.add_argument("--restart", type=int, default=None,
+                        help="the multigrid FGMRES restart length (default: the memory rule, at most 100)")
     args = parser.parse_args()
     rows = refresh_rows(args) if args.refresh_sizes else sphere_rows(args) if args.sphere_sizes else run(args)
     stem = write(rows, args)

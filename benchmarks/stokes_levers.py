@@ -197,6 +197,13 @@ class Problem:
             self.lumped = self.mg.schur_inv.numpy().astype(np.float64).ravel()
         return self.mg
 
+    def diagonal(self, variant: str) -> np.ndarray:
+        """The lumped Ŝ⁻¹ with the cell viscosity of :func:`cell_viscosity` (``lumped``: the production's)."""
+        self.preconditioner()
+        if variant == "lumped":
+            return self.lumped
+        return self.lumped * cell_viscosity(self.system, "lumped") / cell_viscosity(self.system, variant)
+
     def mg_velocity(self, r: np.ndarray) -> np.ndarray:
         """The production velocity solve (deflated V-cycle, or the inner CG where it would run) on r."""
         mg = self.preconditioner()
@@ -427,6 +434,12 @@ def lever_row(problem: Problem, lever: str, rtol: float) -> dict:
                                         max_iterations=problem.max_iterations)
         residual = float(np.linalg.norm(problem.b - problem.K @ x) / np.linalg.norm(problem.b))
         return dict(iterations=iterations, residual=residual, seconds=time.perf_counter() - t0, a_solves=0, **extra)
+    if lever.startswith("exact_") and lever[6:] in DIAGONALS[1:]:  # exact A⁻¹, a variant of the lumped diagonal
+        s = problem.diagonal(lever[6:])
+        x, iterations, history = fgmres(lambda v: problem.K @ v, problem.block(problem.a_solve, lambda q: s * q),
+                                        problem.b, rtol=rtol, max_iterations=problem.max_iterations)
+        residual = float(np.linalg.norm(problem.b - problem.K @ x) / np.linalg.norm(problem.b))
+        return dict(iterations=iterations, residual=residual, seconds=time.perf_counter() - t0, a_solves=problem.a_solves)
     lumped = lambda q: problem.lumped * q  # noqa: E731
     exact_p = problem.schur_solve
     velocity, pressure = {
@@ -443,11 +456,51 @@ def lever_row(problem: Problem, lever: str, rtol: float) -> dict:
                 a_solve_cg=inner)
 
 
-def spectrum(problem: Problem, *, k: int, dense_max: int) -> tuple[dict, np.ndarray]:
-    """Eigenvalues of Ŝ⁻¹ S (module doc) and where the extreme eigenvectors live."""
+# the cell viscosity in the lumped Schur diagonal (:func:`cell_viscosity`): the production's own cell value, or the
+# maximum / arithmetic mean over the cell and its 2·dim face neighbours, or over its 12 edges (the corner viscosities)
+DIAGONALS = ("lumped", "face_max", "face_mean", "edge_max", "edge_mean")
+
+
+def cell_viscosity(system: StokesSystem, variant: str) -> np.ndarray:
+    """η at the cells (flattened like the pressure) for the lumped-diagonal variant ``variant`` of
+    :data:`DIAGONALS`: ``lumped`` η_c; ``face_max`` / ``face_mean`` the maximum / arithmetic mean of
+    η_c and its face neighbours' (walls: the cell itself); ``edge_max`` / ``edge_mean`` over the 12
+    edge viscosities around the cell (η_xy at (i..i+1, j..j+1, k), η_xz, η_yz alike; 3D)."""
+    eta = {at: a.numpy().astype(np.float64) for at, a in system.eta.items()}
+    centre = eta["centers"]
+    if variant == "lumped":
+        return centre.ravel()
+    kind, how = variant.split("_")
+    reduce = np.maximum if how == "max" else np.add
+    if kind == "face":
+        padded = np.pad(centre, 1, mode="edge")
+        out, count = centre.copy(), 1
+        for axis in range(centre.ndim):
+            for step in (0, 2):
+                idx = [slice(1, -1)] * centre.ndim
+                idx[axis] = slice(step, step + centre.shape[axis])
+                out, count = reduce(out, padded[tuple(idx)]), count + 1
+    elif kind == "edge" and centre.ndim == 3:
+        out, count = None, 0
+        for at, (a, b) in {"xy": (0, 1), "xz": (0, 2), "yz": (1, 2)}.items():
+            for da in (0, 1):
+                for db in (0, 1):
+                    idx = [slice(0, c) for c in centre.shape]
+                    idx[a] = slice(da, da + centre.shape[a])
+                    idx[b] = slice(db, db + centre.shape[b])
+                    piece = eta[at][tuple(idx)]
+                    out, count = (piece.copy() if out is None else reduce(out, piece)), count + 1
+    else:
+        raise ValueError(f"unknown lumped-diagonal variant {variant!r} (3D only for edge_*): one of {DIAGONALS}")
+    return (out if how == "max" else out / count).ravel()
+
+
+def spectrum(problem: Problem, *, k: int, dense_max: int, diagonal: str = "lumped") -> tuple[dict, np.ndarray]:
+    """Eigenvalues of Ŝ⁻¹ S (module doc) and where the extreme eigenvectors live; ``diagonal``: the lumped
+    Schur with the cell viscosity of :func:`cell_viscosity` (the production's Ŝ⁻¹ scaled by η_c / η_variant)."""
     problem.preconditioner()
     grid, n = problem.grid, problem.n
-    s = problem.lumped
+    s = problem.diagonal(diagonal)
     # S = −D A⁻¹ G = W M with M = Gᵀ A⁻¹ G, W = diag(−D / Gᵀ) (the continuity scaling)
     Gt = problem.G.T.tocsr()
     ratio = np.asarray((-problem.D.multiply(Gt)).sum(axis=1)).ravel() / np.asarray(Gt.multiply(Gt).sum(axis=1)).ravel()
@@ -503,7 +556,7 @@ def spectrum(problem: Problem, *, k: int, dense_max: int) -> tuple[dict, np.ndar
                     outside=energy[~inside & ~band].sum(0).round(3).tolist(),
                     corner=energy[corner].sum(0).round(3).tolist())
 
-    row = dict(n=n, mean=problem.mean, n_p=n_p, method="dense" if bulk is not None else "arpack", seconds=seconds,
+    row = dict(n=n, mean=problem.mean, diagonal=diagonal, n_p=n_p, method="dense" if bulk is not None else "arpack", seconds=seconds,
                high=np.sort(high_vals)[::-1].tolist(), low=np.sort(low_vals).tolist(),
                where_high=where(high_vecs[:, np.argsort(high_vals)[::-1]]), where_low=where(low_vecs[:, np.argsort(low_vals)]))
     if bulk is not None:
@@ -552,6 +605,7 @@ def main() -> None:
     parser.add_argument("--max-iterations", type=int, default=300, help="the numpy FGMRES's basis length (memory)")
     parser.add_argument("--spectrum", action="store_true")
     parser.add_argument("--k", type=int, default=12)
+    parser.add_argument("--diagonals", default="lumped", help=f"with --spectrum: the lumped-diagonal variants, of {DIAGONALS}")
     parser.add_argument("--dense-max", type=int, default=4096)
     parser.add_argument("--suffix", default="")
     parser.add_argument("--vcycle-modes", default="", help="'off', 'on' or 'off,on': the V-cycle's slowest error "
@@ -581,10 +635,10 @@ def main() -> None:
                 for mode in row["modes"]:
                     print("   ", {key: round(v, 4) for key, v in mode.items()}, flush=True)
                 problem.mg = None
-            if args.spectrum:
-                row, _ = spectrum(problem, k=args.k, dense_max=args.dense_max)
+            for diagonal in args.diagonals.split(",") if args.spectrum else ():
+                row, _ = spectrum(problem, k=args.k, dense_max=args.dense_max, diagonal=diagonal)
                 spectra.append(row)
-                print({k: row[k] for k in ("n", "mean", "method", "condition")}, "high", np.round(row["high"], 3),
+                print({k: row[k] for k in ("n", "mean", "diagonal", "method", "condition")}, "high", np.round(row["high"], 3),
                       "low", np.round(row["low"], 4), flush=True)
                 print("   where_high", row["where_high"], "\n   where_low", row["where_low"],
                       {k: row.get(k) for k in ("q10", "q90", "outliers_high", "outliers_low")}, flush=True)

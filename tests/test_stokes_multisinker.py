@@ -163,3 +163,19 @@ def test_float32_refinement_where_it_does_not_apply():
     assert sol.floor_limited and sol.refinements == 0 and sol.velocity.fields[0].numpy().dtype == np.float32
     with pytest.raises(wm.StokesError, match="supports 'multigrid' and 'direct'"):
         wm.solve_stokes(grid, method="pseudo_transient", rtol=1e-5, on_floor="refine", **spec)
+
+
+def test_3d_multisinker_default_count_with_edge_blocks():
+    """3D 16³, 8 staircase sinkers (radius 0.075: 1.2 cells) at Δη = 1e6, benchmarks/multisinker.py's
+    3D case: the default (stiff-edge blocks) takes 30 FGMRES iterations, 20 to reach 1e-6; the
+    session-7 default (``edge_blocks=False``) takes 105 and 77 (CPU, float64, measured). The bounds
+    catch a default that loses the blocks in 3D or a V-cycle change that costs more than a fifth."""
+    scene = MultiSinker(3, 8, contrast=1e6, radius=0.075, seed=0)
+    grid = wm.Grid((16,) * 3, (1.0,) * 3, device="cpu")
+    with warnings.catch_warnings():
+        warnings.simplefilter("ignore", StokesFloorWarning)
+        sol = wm.solve_stokes(grid, viscosity=scene.viscosity, density=scene.density, rtol=1e-8, max_iterations=60)
+    history = np.asarray(sol.residuals)
+    assert sol.residual <= max(1e-8, sol.floor)
+    assert sol.iterations <= 36, sol.iterations
+    assert int(np.argmax(history <= 1e-6)) <= 24
