@@ -47,6 +47,13 @@ edges and corners of the sampled sphere).
 
 ``--vcycle-modes``: the slowest error modes of the production velocity solve (:func:`vcycle_modes`).
 
+Session 9: ``--diagonals`` (with ``--spectrum``) and the levers ``exact_<variant>``: the lumped Schur diagonal with
+another cell viscosity than the cell's own (:data:`DIAGONALS`: the maximum or arithmetic mean over the cell and its
+face neighbours, or over its 12 edges), its spectrum and its FGMRES count with exact A⁻¹.
+
+    nice -n 10 python benchmarks/stokes_levers.py --sizes 16 --means staircase,harmonic --spectrum --k 6 \
+        --levers exact_lumped,exact_edge_max,exact_edge_mean,exact_face_mean --diagonals lumped,edge_max,edge_mean,face_mean
+
 Results: ``benchmarks/results/stokes_levers_<device>_float64_<date><suffix>.{csv,json}`` (and
 ``_spectrum.json``, ``_vcycle_modes.json``).
 """
