@@ -211,6 +211,8 @@ class TranslationMode:
         inverse), the result w prolonged back to the finest level, ``smoothing`` Chebyshev steps on the fine
         A w = b, then u = α w, α = (wᵀ b) / (wᵀ A w), its Galerkin amplitude: one CG step along w (one fine
         operator application; α stays on the device)."""
+        from .multigrid import transfer  # (multigrid imports this module)
+
         levels = pre.levels
         last = min(self.level, len(levels) - 1)
         top = levels[0]
@@ -220,13 +222,13 @@ class TranslationMode:
             wp.copy(top.b, self._b)
         for k in range(last):
             levels[k + 1].b.zero_()
-            _transfer(levels[k], levels[k + 1], source, levels[k + 1].b, restrict=True)
+            transfer(levels[k], levels[k + 1], restrict=True, source=source, target=levels[k + 1].b)
             source = levels[k + 1].b
         pre._vcycle(last)
         for k in range(last - 1, -1, -1):
             target = w if k == 0 else levels[k].x
             target.zero_()
-            _transfer(levels[k], levels[k + 1], levels[k + 1].x, target, restrict=False)
+            transfer(levels[k], levels[k + 1], restrict=False, source=levels[k + 1].x, target=target)
         if last == 0:
             wp.copy(w, top.x)
         if self.smoothing > 0:
@@ -261,27 +263,6 @@ class TranslationMode:
         tape.launch(add, dim=z.shape[0], inputs=[z, self.c, self.e_inv, p_out], device=z.device)
         if v_out is not None:
             tape.launch(add, dim=self._u.shape[0], inputs=[self._u, self.c, self.e_inv, v_out], device=z.device)
-
-
-def _transfer(fine, coarse, source: wp.array, target: wp.array, *, restrict: bool) -> None:
-    """target += R source (``restrict``: fine → coarse, the V-cycle's scaled restriction) or target += P source
-    (coarse → fine), with the multigrid's transfer kernels (flat velocity vectors of the two levels)."""
-    grid, cgrid = fine.system.grid, coarse.system.grid
-    sc = grid.scalar
-    prolong, restriction = MK.transfer_kernels(grid.dim, sc)
-    fv = fine.system._velocity_views(source if restrict else target)
-    cv = coarse.system._velocity_views(target if restrict else source)
-    scale = sc(float(np.prod([hf / hc for hf, hc in zip(grid.spacing, cgrid.spacing)])))
-    h = grid.vec(*grid.spacing)
-    for d in range(grid.dim):
-        at = ("vx", "vy", "vz")[d]
-        origin = grid.vec(*(o + f * s for o, f, s in zip(grid.origin, grid.offset(at), grid.spacing)))
-        top = int(d == fine.system.open_axis)
-        if restrict:
-            inputs = [fv[d], origin, h, d, fine.system.cells_v, scale, coarse.lattices[d], coarse.system.cells_v, cv[d], top]
-        else:
-            inputs = [cv[d], coarse.lattices[d], coarse.system.cells_v, fv[d], origin, h, d, fine.system.cells_v, top]
-        wp.launch(restriction if restrict else prolong, dim=fine.system.shapes[d], inputs=inputs, device=grid.device)
 
 
 def refresh_mode(preconditioner, *, reuse: bool = False) -> TranslationMode | None:

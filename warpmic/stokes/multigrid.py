@@ -275,19 +275,22 @@ class _Level:
         self.system._launch(x, 0.0, -alpha, y, beta, out, velocity_only=True)
 
 
-def transfer(fine: _Level, coarse: _Level, *, restrict: bool) -> None:
+def transfer(fine: _Level, coarse: _Level, *, restrict: bool, source: wp.array | None = None,
+             target: wp.array | None = None) -> None:
     """``restrict``: coarse.b += R fine.r, R = (Π h_f/h_c) Pᵀ; else fine.x += P coarse.x, P the
-    multilinear prolongation (:func:`~warpmic._kernels.multigrid_kernels.transfer_kernels`; device only: capturable)."""
+    multilinear prolongation (:func:`~warpmic._kernels.multigrid_kernels.transfer_kernels`; device only: capturable).
+    ``source`` / ``target``: other flat velocity vectors of the two levels in place of those (the FSSA mode's
+    coarse set-up, :mod:`.fssa_schur`)."""
     grid, sc = fine.system.grid, fine.system.grid.scalar
     prolong, restriction = MK.transfer_kernels(grid.dim, sc)
     h = grid.vec(*grid.spacing)
     if restrict:
-        fine_r = fine.system._velocity_views(fine.r)
-        coarse_b = coarse.system._velocity_views(coarse.b)
+        fine_r = fine.system._velocity_views(fine.r if source is None else source)
+        coarse_b = coarse.system._velocity_views(coarse.b if target is None else target)
         scale = float(np.prod([hf / hc for hf, hc in zip(grid.spacing, coarse.system.grid.spacing)]))
     else:
-        fine_x = fine.system._velocity_views(fine.x)
-        coarse_x = coarse.system._velocity_views(coarse.x)
+        fine_x = fine.system._velocity_views(fine.x if target is None else target)
+        coarse_x = coarse.system._velocity_views(coarse.x if source is None else source)
     for d in range(grid.dim):
         at = _COMPONENTS[d]
         origin = grid.vec(*(o + f * hd for o, f, hd in zip(grid.origin, grid.offset(at), grid.spacing)))
