@@ -702,7 +702,8 @@ class MultigridPreconditioner:
         for fine, coarse in zip(self.levels[:-1], self.levels[1:]):
             coarsen_viscosity(fine.system, coarse.system, mean=self.viscosity_mean)
             coarsen_fssa(fine.system, coarse.system)
-            coarse.system._fill_inv_diag(coarse.inv_diag)
+            if coarse.matrix is None:  # a Galerkin level's diagonal comes from its matrix (below)
+                coarse.system._fill_inv_diag(coarse.inv_diag)
         if self._galerkin is not None:  # R A P on every coarse level, from the fine operator as it is now
             self._galerkin.update()
             for level in self.levels[1:]:
