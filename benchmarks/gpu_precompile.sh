@@ -6,6 +6,7 @@
 #   bash benchmarks/gpu_precompile.sh [cache dir, default .gpucache (git-ignored)]
 #   PARTS=w4 bash benchmarks/gpu_precompile.sh   # only what gpu_session.sh w4a / w4b load
 #   PARTS=w6 bash benchmarks/gpu_precompile.sh   # only what gpu_session.sh w6a / w6b load
+#   PARTS=w9 bash benchmarks/gpu_precompile.sh   # only what w9 adds (Galerkin levels, FSSA band)
 #   PARTS=s7graph bash benchmarks/gpu_precompile.sh   # only gpu_step.py --parts graph and tests/test_graph*.py
 # Only modules changed since the last run compile again (the cache is keyed by each kernel's hash).
 set -euo pipefail
@@ -27,6 +28,15 @@ if [ "${PARTS:-}" = "s7graph" ]; then  # session 7, issue 17: gpu_step.py --part
   $P script benchmarks/gpu_step.py --device cpu --quick --parts graph --out "$scratch" 2>&1 | grep cuda_precompile
   $P pytest -q -p no:cacheprovider tests/test_graph.py tests/test_graph_host_reads.py > "$scratch/graph.log" 2>&1 || true
   grep cuda_precompile "$scratch/graph.log"
+  restore_and_pack
+  exit 0
+fi
+if [ "${PARTS:-}" = "w9" ]; then  # what gpu_session.sh w9 / w10 load beyond w6 (Galerkin levels, FSSA band, debiased scatter)
+  for cmd in "benchmarks/multisinker.py --device cpu --sphere-sizes 8 --sphere-means staircase --sphere-options [{},{\"coarse\":\"galerkin\"}] --suffix _pre" \
+             "benchmarks/free_surface.py --device cpu --part cost --cost-sizes 16 --cost-cases plain s9a cg band" \
+             "benchmarks/thermal.py --device cpu --no-blankenbach --stage-cost --cost-2d 16 --cost-3d 8 --cost-steps 1 --cost-warmup 1 --results $scratch"; do
+    $P script $cmd 2>&1 | grep cuda_precompile
+  done
   restore_and_pack
   exit 0
 fi
