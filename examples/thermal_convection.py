@@ -153,12 +153,14 @@ def pattern(model: wm.Model) -> dict:
 def build(case: str = "1a", cells: int = 32, *, device: str | None = None, per_cell: int = 4, seed: int = 0,
           jitter: float = 0.5,
           courant: float = COURANT, stokes: dict | None = None, thermal: dict | None = None, dtype=np.float64,
-          initial=None, viscosity_average: str | None = None) -> wm.Model:
+          initial=None, viscosity_average: str | None = None, viscosity_laws_at: str = "markers") -> wm.Model:
     """The Blankenbach ``case`` on ``cells`` × ``cells`` (per_cell markers per axis and cell, placed at random
     within ``jitter`` of a regular lattice, :meth:`warpmic.Markers.fill`).
 
     ``viscosity_average``: the marker → grid mean of η (:class:`warpmic.Model`); None (default): the
     case's, :func:`case_viscosity_average` (``"geometric"`` for 2a; isoviscous cases scatter no η).
+    ``viscosity_laws_at``: ``"markers"`` (default) or ``"nodes"``: where 2a's law η = exp(−γ T) is evaluated
+    (:class:`warpmic.Model`; ``"nodes"``: from the grid T, the wall values exact).
 
     ``initial``: a callable T(x, y[, z]) for the marker temperatures instead of the published initial
     field (e.g. a coarser grid's steady state: the steady state does not depend on where it starts)."""
@@ -187,7 +189,8 @@ def build(case: str = "1a", cells: int = 32, *, device: str | None = None, per_c
     return wm.Model(grid, markers, wm.Materials([fluid]), gravity=gravity, bc=c.get("bc", "free_slip"),
                     temperature_bc=walls, courant=courant, stokes={**STOKES, **(stokes or {})}, thermal=thermal,
                     viscosity_average=viscosity_average or case_viscosity_average(case),
-                    flow_change=None, dt_growth=None)  # a steady state is sought: Courant alone, no transient limits
+                    flow_change=None, dt_growth=None,  # a steady state is sought: Courant alone, no transient limits
+                    viscosity_laws_at=viscosity_laws_at)
 
 
 def volume_nusselt(model: wm.Model) -> float:

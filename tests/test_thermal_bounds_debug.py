@@ -36,6 +36,10 @@ THERMAL_SCRIPT = textwrap.dedent(
             model.thermal.marker_density()
             wm.rheology.marker_viscosity(markers, mats, markers["T"], markers["T"], wm.rheology.law_table(mats, grid))
             wm.thermal.nusselt(model.temperature)
+        # viscosity_laws_at="nodes": the laws at every viscosity location from the nodal T, two materials' fractions
+        laws = wm.rheology.laws.GridLawViscosity(grid, mats, model.thermal.solver.fixed, model.thermal.solver.fixed_value)
+        for average in ("harmonic", "geometric", "arithmetic"):
+            laws.evaluate(model.temperature, markers, average=average)
         # the heating kernels: one-cell axes read their ghost and clamped neighbours
         flow = wm.Velocity.from_function(grid, lambda *x: tuple(c * c for c in x), walls="no_slip")
         wm.heating.shear_heating(flow, 2.0)

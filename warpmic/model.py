@@ -50,6 +50,7 @@ from .velocity import SIDES, Velocity
 __all__ = ["Model", "STAGES", "TIME_INTEGRATIONS"]
 
 TIME_INTEGRATIONS = ("euler", "predictor_corrector")
+VISCOSITY_LAWS_AT = ("markers", "nodes")  # where the viscosity laws are evaluated (Model doc)
 # the time-step limits of a dynamic scene by default (chosen on the Rayleigh-Taylor benchmark)
 DT_GROWTH = 1.2
 FLOW_CHANGE = 0.01
@@ -177,6 +178,17 @@ class Model:
     (:meth:`~warpmic.surface.Topography.cut_cell_viscosity`; constant viscosities, no rheology).
     ``cut_cells="density"``: the density only. The surface is the step's start (also at a predictor-corrector's
     midpoint scatter: the surface moves in the ``topography`` stage).
+
+    ``viscosity_laws_at``: where the materials' temperature-dependent viscosity laws are evaluated.
+    ``"markers"`` (default): on each marker from its own T, then averaged to the grid by ``viscosity_average``.
+    ``"nodes"`` (a scene with ``temperature_bc``): at each viscosity location from the grid temperature
+    ``model.temperature`` (the last step's nodal T, before the first step the marker scatter; fixed-temperature
+    walls at their exact value), T(x) the mean of the basic nodes around the location, the materials combined
+    by their scattered marker fractions with ``viscosity_average``
+    (:class:`~warpmic.rheology.laws.GridLawViscosity`). It removes the one-sided marker average beside a
+    fixed-temperature wall (Blankenbach 2a at 64²: the top Nu excess +7 % → +2.5 % in 400 steps,
+    benchmarks/results/README.md, session 10). Strain-rate- or pressure-dependent laws and elastic, plastic or
+    compressible materials are refused with ``"nodes"``; so are ``cut_cells=True`` and a decomposed grid.
     """
 
     def __init__(
@@ -213,6 +225,7 @@ class Model:
         fssa: float | None = None,
         topography: float | Callable | bool | None = None,
         cut_cells: bool = False,
+        viscosity_laws_at: str = "markers",
     ) -> None:
         if markers.grid is not grid:
             raise ValueError("markers were made on another grid")
@@ -408,9 +421,29 @@ class Model:
         """What of the cut cells comes from the tracked surface: True (density and viscosity), "density", False."""
         if self.cut_cells:
             self._cut_cell_setup()
+        self._grid_laws = self._viscosity_laws_setup(viscosity_laws_at)
         self._stages = self._build_pipeline()
         _parallel_model.check_supported(self)  # what does not run over MPI ranks yet (issue 14)
         check_model(self)  # a set-up that cannot run is refused here, not at the first step
+
+    def _viscosity_laws_setup(self, where: str):
+        """``viscosity_laws_at`` (class doc): None for ``"markers"``, the grid evaluation for ``"nodes"``."""
+        if where not in VISCOSITY_LAWS_AT:
+            raise ValueError(f"viscosity_laws_at must be one of {VISCOSITY_LAWS_AT}, got {where!r}")
+        self.viscosity_laws_at = where
+        if where == "markers":
+            return None
+        if self.thermal is None:
+            raise ValueError("viscosity_laws_at='nodes' evaluates the viscosity laws from the grid temperature: "
+                             "the model needs temperature_bc (and markers['T'])")
+        if self.cut_cells is True:
+            raise ValueError("cut_cells=True rebuilds the cut cells' viscosity from the markers; "
+                             "use viscosity_laws_at='markers' or cut_cells='density'")
+        if self.grid.decomposition is not None and self.grid.decomposition.distributed:
+            raise ValueError("viscosity_laws_at='nodes' is not supported on a decomposed grid (MPI ranks) yet; "
+                             "use viscosity_laws_at='markers'")
+        solver = self.thermal.solver
+        return _rheology.laws.GridLawViscosity(self.grid, self.materials, solver.fixed, solver.fixed_value)
 
     # ------------------------------------------------------------------ the pipeline
     def _build_pipeline(self) -> list[tuple[str, Callable[[], None]]]:
@@ -497,7 +530,9 @@ class Model:
             self._density_values = self.thermal.marker_density(out=self._density_values)
         elif not self.uniform_density:
             self._density_values = materials.marker_values(markers, "density", out=self._density_values, unknown=self._unknown)
-        if self.rheology is not None:
+        if self._grid_laws is not None:
+            pass  # viscosity_laws_at="nodes": the laws are evaluated on the grid by the scatter_viscosity stage
+        elif self.rheology is not None:
             self._viscosity_values = self.rheology.marker_viscosity(
                 self._marker_temperature(), self._marker_pressure(self.pressure), out=self._viscosity_values, moved=True)
         elif not self.uniform_viscosity:
@@ -556,6 +591,11 @@ class Model:
 
     def _scatter_viscosity(self) -> None:
         first = not self._viscosity_fields
+        if self._grid_laws is not None:  # viscosity_laws_at="nodes": the laws at the locations from the grid T
+            self._viscosity_fields = self._grid_laws.evaluate(self.thermal.temperature, self.markers,
+                                                              average=self.viscosity_average, out=self._viscosity_fields)
+            self._check_empty(self._viscosity_fields, "viscosity", first)
+            return
         self._viscosity_fields = self.materials.grid_viscosity(
             self.markers, average=self.viscosity_average, values=self._viscosity_values,
             out=self._viscosity_fields, check=False)

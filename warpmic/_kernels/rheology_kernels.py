@@ -662,3 +662,106 @@ def stress_increment_kernel(dim: int, scalar: type):
 for _scalar in SCALARS:
     marker_rheology_kernels(2, _scalar)
     marker_rheology_kernels(3, _scalar)
+
+
+@functools.cache
+def grid_law_kernel(dim: int, scalar: type) -> wp.Kernel:
+    """η at the nodes of one viscosity location from the grid temperature (``Model(viscosity_laws_at="nodes")``).
+
+    At location node ``i`` (a 3D launch; 2D with a last extent of 1) T is the mean of the 2^k basic nodes
+    around it, k the number of axes along which the location is centred (``centred[d]`` = 1: the cell
+    centre in 2D averages its 4 corners, the basic node takes its own value); a fixed-temperature node reads
+    its boundary value (``fixed``, ``fixed_value``: flat over the basic nodes, strides ``stride``). Each
+    material c with a fraction f_c > 0 there (``fractions[c, flat index]``; ``materials == 1``: f = 1, the
+    array is not read) gets its law η_c(T) (creep_log_viscosity with P = 0 and ε̇_II = 1: the laws allowed
+    here read neither), clipped to its bounds as on the markers, and the materials are combined by
+    ``mode`` (0 arithmetic Σ f η / Σ f, 1 harmonic Σ f / Σ (f/η), 2 geometric exp(Σ f log η / Σ f)); a
+    location with Σ f = 0 keeps its value. A value beyond ±log(``limit``) is counted per material in
+    ``bad`` with the T range in ``bad_range``, as the marker kernel does."""
+    _, creep = creep_funcs()
+    _, veci, _, _, _ = types(dim, scalar)
+    array = wp.array(dtype=scalar, ndim=dim)
+
+    @wp.kernel(module="unique", enable_backward=False)
+    def law_at_nodes(temperature: array, fixed: wp.array(dtype=wp.int32), fixed_value: wp.array(dtype=scalar),
+                     stride: veci, centred: veci, fractions: wp.array(dtype=scalar, ndim=2), materials: int,
+                     mode: int, kinds: wp.array(dtype=KINDS), laws: wp.array(dtype=LAW_PARAMETERS, ndim=2),
+                     params: wp.array(dtype=MATERIAL_PARAMETERS), limit: wp.float64, out: array,
+                     bad: wp.array(dtype=wp.int32), bad_range: wp.array(dtype=wp.float64, ndim=2)):
+        i, j, k = wp.tid()
+        ck = int(0)
+        if wp.static(dim == 3):
+            ck = centred[2]
+        total = wp.float64(0.0)
+        count = int(0)
+        for a in range(centred[0] + 1):  # the 2^k basic nodes around the location
+            for b in range(centred[1] + 1):
+                for e in range(ck + 1):
+                    ni = wp.min(i + a, temperature.shape[0] - 1)
+                    nj = wp.min(j + b, temperature.shape[1] - 1)
+                    flat = ni * stride[0] + nj * stride[1]
+                    t = wp.float64(0.0)
+                    if wp.static(dim == 2):
+                        t = wp.float64(temperature[ni, nj])
+                    else:
+                        nk = wp.min(k + e, temperature.shape[2] - 1)
+                        flat += nk * stride[2]
+                        t = wp.float64(temperature[ni, nj, nk])
+                    if fixed[flat] != 0:
+                        t = wp.float64(fixed_value[flat])
+                    total += t
+                    count += 1
+        tm = total / wp.float64(count)
+        location = i * out.shape[1] + j
+        if wp.static(dim == 3):
+            location = location * out.shape[2] + k
+        big = wp.log(limit)
+        weight = wp.float64(0.0)
+        acc = wp.float64(0.0)
+        for m in range(materials):
+            f = wp.float64(1.0)
+            if materials > 1:
+                f = wp.float64(fractions[m, wp.min(location, fractions.shape[1] - 1)])
+            if f > wp.float64(0.0):
+                q = params[m]
+                log_eta = creep(kinds[m], laws[m, 0], laws[m, 1], laws[m, 2], tm, wp.float64(0.0), wp.float64(1.0))
+                overflow = int(0)
+                if wp.isnan(log_eta):
+                    overflow = 1
+                else:
+                    log_eta = wp.clamp(log_eta, wp.log(q[ETA_MIN]), wp.log(q[ETA_MAX]))
+                    if log_eta > big or log_eta < -big:
+                        overflow = 1
+                if overflow != 0:
+                    wp.atomic_add(bad, m, 1)
+                    wp.atomic_min(bad_range, m, 0, tm)
+                    wp.atomic_max(bad_range, m, 1, tm)
+                value = wp.exp(wp.clamp(log_eta, -big, big))
+                if log_eta >= wp.log(q[ETA_MAX]):  # a bound is met exactly, not by exp(log)
+                    value = q[ETA_MAX]
+                elif log_eta <= wp.log(q[ETA_MIN]):
+                    value = q[ETA_MIN]
+                weight += f
+                if mode == 1:
+                    acc += f / value
+                elif mode == 2:
+                    acc += f * wp.log(value)
+                else:
+                    acc += f * value
+        if weight > wp.float64(0.0):
+            eta = acc / weight
+            if mode == 1:
+                eta = weight / acc
+            elif mode == 2:
+                eta = wp.exp(acc / weight)
+            if wp.static(dim == 2):
+                out[i, j] = scalar(eta)
+            else:
+                out[i, j, k] = scalar(eta)
+
+    return law_at_nodes
+
+
+for _scalar in SCALARS:
+    grid_law_kernel(2, _scalar)
+    grid_law_kernel(3, _scalar)

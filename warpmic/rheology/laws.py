@@ -37,9 +37,10 @@ import numpy as np
 import warp as wp
 
 from .._kernels import rheology_kernels as K
+from ..grid import GridField
 
 __all__ = ["ViscosityLaw", "FrankKamenetskii", "Arrhenius", "PowerLaw", "Composite", "Softening", "law_table",
-           "marker_viscosity", "marker_pressure", "GAS_CONSTANT"]
+           "marker_viscosity", "marker_pressure", "GridLawViscosity", "GAS_CONSTANT"]
 
 GAS_CONSTANT = K.GAS_CONSTANT
 GEOMETRIES = ("uniaxial", "simple_shear", "invariant")
@@ -376,6 +377,13 @@ def marker_viscosity(markers, materials, temperature: wp.array, pressure: wp.arr
             markers.material, temperature, pressure, *rates, *taus, plastic_strain if plastic else zero, elastic, plastic,
             float(reference_rate) if strain_rate is None else 0.0, float(elastic_dt), *table, limit,
             out, plastic_rate, yielded, bad, bad_range], device=grid.device)
+    _check_overflow(materials, bad, bad_range, grid.dtype, "marker(s)")
+    return out
+
+
+def _check_overflow(materials, bad: wp.array, bad_range: wp.array, dtype, where: str) -> None:
+    """Raise ValueError naming the first material whose law overflowed (``bad`` counts per material, with the
+    temperature range in ``bad_range``) at ``where`` (one host read)."""
     counts = bad.numpy()
     if counts.any():
         c = int(np.argmax(counts > 0))
@@ -383,10 +391,9 @@ def marker_viscosity(markers, materials, temperature: wp.array, pressure: wp.arr
         law = materials[c].viscosity
         raise ValueError(
             f"material {materials[c].name!r}: the viscosity law {law!r} overflows or has no value (beyond the "
-            f"{np.dtype(grid.dtype).name} range, or none) at {int(counts[c])} marker(s) with temperatures in "
+            f"{np.dtype(dtype).name} range, or none) at {int(counts[c])} {where} with temperatures in "
             f"[{lo:g}, {hi:g}]; give it bounds (minimum=, maximum=) or check the temperature units "
             "(a power law at rest needs a maximum)")
-    return out
 
 
 def _components(dim: int, values: tuple | None, zero: wp.array) -> list[wp.array]:
@@ -411,3 +418,124 @@ def marker_pressure(markers, materials, pressure, *, always: bool = False) -> wp
         return gather(pressure, markers, "_pressure")
     grid = markers.grid
     return markers._scratch("zero_pressure", grid.scalar, markers.count)  # zeroed when made, never written
+
+
+class GridLawViscosity:
+    """The materials' viscosity laws evaluated at the Stokes viscosity locations from the grid temperature
+    (``wm.Model(..., viscosity_laws_at="nodes")``), instead of on the markers and then averaged.
+
+    At each location x (cell centres and basic nodes in 2D; centres and the edges ``xy``, ``xz``, ``yz`` in 3D)
+
+        T(x) = the mean of the 2^k basic-node temperatures around x (k: the axes along which x is centred; a
+               basic node takes its own value, a 2D cell centre its 4 corners), fixed-temperature nodes at
+               their boundary value,
+        η_c(x) = the law of material c at T(x), clipped to its bounds as on the markers,
+        η(x) = the materials combined by their marker fractions f_c(x) (the arithmetic scatter of each
+               material's indicator) with the location's ``viscosity_average``:
+               harmonic 1/η = Σ f_c/η_c, geometric log η = Σ f_c log η_c, arithmetic η = Σ f_c η_c
+               (one material: f = 1, nothing is scattered).
+
+    Why (benchmarks/results/README.md, session 10): averaged from the markers, a location beside a
+    fixed-temperature wall sees only markers inside (the tent reaches past the wall), so in a lid with a
+    steep T the top-row centres of Blankenbach 2a at 64² were ~10 % too soft and the wall nodes 30 %; the
+    Eulerian reference evaluates the law from the grid T, with the wall temperature exact.
+
+    Supported: constant viscosities, :class:`FrankKamenetskii`, :class:`Arrhenius` and :class:`PowerLaw` with
+    n = 1 (and :class:`Composite` of those) without an activation volume (P is not read). Refused, by name:
+    strain-rate-dependent laws (n ≠ 1: the Picard loop evaluates them on the markers), pressure-dependent ones
+    (an activation volume), and elastic, plastic or compressible materials. A law whose value overflows
+    raises ValueError naming the material and the temperature range, as on the markers (one int read a call).
+    """
+
+    def __init__(self, grid, materials, fixed: wp.array, fixed_value: wp.array) -> None:
+        refused = []
+        for m in materials:
+            law = m.viscosity
+            laws = law.laws() if isinstance(law, ViscosityLaw) else ()
+            if any(item.strain_rate_dependent for item in laws):
+                refused.append(f"{m.name!r} (a strain-rate-dependent law: evaluated on the markers by the Picard loop)")
+            elif any(getattr(item, "activation_volume", getattr(item, "V", 0.0)) for item in laws):
+                refused.append(f"{m.name!r} (an activation volume: the law would need the pressure at the nodes)")
+            for what, on in (("elastic", m.elastic), ("plastic", m.plastic), ("compressible", m.compressible)):
+                if on:
+                    refused.append(f"{m.name!r} ({what}: its stress lives on the markers)")
+        if refused:
+            raise ValueError("viscosity_laws_at='nodes' evaluates temperature-dependent laws at the grid nodes; "
+                             f"not supported for material(s) {', '.join(refused)}: use viscosity_laws_at='markers'")
+        self.grid, self.materials = grid, materials
+        self.table = law_table(materials, grid)
+        self.fixed, self.fixed_value = fixed, fixed_value
+        shape = grid.shape("nodes")
+        self._stride = [int(np.prod(shape[d + 1:])) for d in range(grid.dim)]
+        device = grid.device
+        nmat = len(materials)
+        self._bad = wp.zeros(nmat, dtype=wp.int32, device=device)
+        self._bad_range = wp.zeros((nmat, 2), dtype=wp.float64, device=device)
+        self._range_start = wp.array(np.tile([np.inf, -np.inf], (nmat, 1)), dtype=wp.float64, device=device)
+        self._indicators = [wp.array(np.eye(nmat)[c].astype(grid.dtype), dtype=grid.scalar, device=device)
+                            for c in range(nmat)] if nmat > 1 else []
+        self._fractions: dict[str, wp.array] = {}
+        self._fraction_fields: dict[str, GridField] = {}
+        self._no_fractions = wp.zeros((1, 1), dtype=grid.scalar, device=device)
+
+    def fractions(self, markers, at: str) -> wp.array:
+        """f_c at the nodes of ``at`` as an (materials, nodes) array: the arithmetic scatter of each material's
+        indicator (a node no marker reaches keeps its last fractions)."""
+        from .._kernels.material_kernels import property_kernel
+        from ..interpolation import scatter
+
+        grid = self.grid
+        size = int(np.prod(grid.shape(at)))
+        fractions = self._fractions.get(at)
+        if fractions is None:
+            fractions = self._fractions[at] = wp.zeros((len(self.materials), size), dtype=grid.scalar, device=grid.device)
+        indicator = markers._scratch("_material_indicator", grid.scalar, markers.count)
+        unknown = wp.zeros(3, dtype=wp.int32, device=grid.device)  # ids outside the table: the model counts them
+        flat = fractions.flatten()
+        for c, table in enumerate(self._indicators):
+            if markers.count:
+                wp.launch(property_kernel(grid.scalar), dim=markers.count, inputs=[markers.material, table, indicator, unknown],
+                          device=grid.device)
+            key = f"{at}/{c}"
+            field = self._fraction_fields[key] = scatter(markers, indicator, at=at, average="arithmetic",
+                                                         out=self._fraction_fields.get(key), check=False)
+            wp.copy(flat, field.data.flatten(), dest_offset=c * size, count=size)
+        return fractions
+
+    def evaluate(self, temperature: GridField, markers, *, average, out: dict | None = None) -> dict[str, GridField]:
+        """η [Pa s] at every viscosity location (class doc) from the nodal ``temperature``; ``average`` one mode
+        or one per location, as :meth:`~warpmic.Materials.grid_viscosity` takes it; ``out`` fields to update
+        (a location no marker reaches keeps its value when there are several materials)."""
+        from .._kernels.interpolation_kernels import ARITHMETIC, GEOMETRIC, HARMONIC
+        from ..materials import _averages
+        from ..stokes.system import viscosity_locations
+
+        grid = self.grid
+        if temperature.grid is not grid or temperature.at != "nodes":
+            raise ValueError("the temperature must be a field at 'nodes' on the model's grid")
+        modes = {"arithmetic": ARITHMETIC, "harmonic": HARMONIC, "geometric": GEOMETRIC}
+        locations = viscosity_locations(grid.dim)
+        averages = _averages(average, locations)
+        out = dict(out or {})
+        wp.copy(self._bad_range, self._range_start)
+        self._bad.zero_()
+        _, veci, _, _, _ = K.types(grid.dim, grid.scalar)
+        kernel = K.grid_law_kernel(grid.dim, grid.scalar)
+        nmat = len(self.materials)
+        limit = float(np.finfo(grid.dtype).max)
+        result = {}
+        for at in locations:
+            field = out.get(at)
+            if not isinstance(field, GridField) or field.at != at:
+                field = GridField(grid, at)
+            fractions = self.fractions(markers, at) if nmat > 1 else self._no_fractions
+            field.empty_count = self._fraction_fields[f"{at}/0"].empty_count if nmat > 1 else None
+            centred = [int(o != 0.0) for o in grid.offset(at)]
+            shape = grid.shape(at)
+            launch = tuple(shape) + ((1,) if grid.dim == 2 else ())
+            wp.launch(kernel, dim=launch, device=grid.device, inputs=[
+                temperature.data, self.fixed, self.fixed_value, veci(*self._stride), veci(*centred), fractions, nmat,
+                modes[averages[at]], *self.table, limit, field.data, self._bad, self._bad_range])
+            result[at] = field
+        _check_overflow(self.materials, self._bad, self._bad_range, grid.dtype, "grid location(s)")
+        return result
