@@ -97,6 +97,37 @@ def creep_funcs():
 
 
 @functools.cache
+def bound_func():
+    """η from a material's log η: clipped to its [η_min, η_max] (a bound met exactly), overflow counted."""
+
+    @wp.func
+    def bounded(log_eta: wp.float64, eta_min: wp.float64, eta_max: wp.float64, big: wp.float64, c: int,
+                temperature: wp.float64, bad: wp.array(dtype=wp.int32), bad_range: wp.array(dtype=wp.float64, ndim=2)):
+        """exp(log η) clipped to [η_min, η_max]; NaN or beyond ±``big`` (log of the dtype's largest value) is
+        counted for material ``c`` in ``bad`` with its temperature range in ``bad_range``."""
+        value_log = log_eta
+        overflow = int(0)
+        if wp.isnan(value_log):
+            overflow = 1
+        else:
+            value_log = wp.clamp(value_log, wp.log(eta_min), wp.log(eta_max))
+            if value_log > big or value_log < -big:
+                overflow = 1
+        if overflow != 0:
+            wp.atomic_add(bad, c, 1)
+            wp.atomic_min(bad_range, c, 0, temperature)
+            wp.atomic_max(bad_range, c, 1, temperature)
+        value = wp.exp(wp.clamp(value_log, -big, big))
+        if value_log >= wp.log(eta_max):  # a bound is met exactly, not by exp(log)
+            value = eta_max
+        elif value_log <= wp.log(eta_min):
+            value = eta_min
+        return value
+
+    return bounded
+
+
+@functools.cache
 def tensor_funcs(dim: int):
     """Second invariants of symmetric tensors stored by component (xx, yy, zz, xy, xz, yz)."""
 
@@ -135,6 +166,7 @@ class MarkerRheologyKernels(NamedTuple):
 def marker_rheology_kernels(dim: int, scalar: type) -> MarkerRheologyKernels:
     """Effective viscosity η_eff on each marker (module doc), from its strain rate and old stress."""
     _, creep = creep_funcs()
+    bounded = bound_func()
     invariant = tensor_funcs(dim)
     soften = soften_func()
     array = wp.array(dtype=scalar)
@@ -169,23 +201,7 @@ def marker_rheology_kernels(dim: int, scalar: type) -> MarkerRheologyKernels:
         tm = wp.float64(temperature[m])
         pm = wp.float64(pressure[m])
         log_eta = creep(kinds[c], laws[c, 0], laws[c, 1], laws[c, 2], tm, pm, rate)
-        big = wp.log(limit)
-        overflow = int(0)
-        if wp.isnan(log_eta):
-            overflow = 1
-        else:
-            log_eta = wp.clamp(log_eta, wp.log(q[ETA_MIN]), wp.log(q[ETA_MAX]))
-            if log_eta > big or log_eta < -big:
-                overflow = 1
-        if overflow != 0:
-            wp.atomic_add(bad, c, 1)
-            wp.atomic_min(bad_range, c, 0, tm)
-            wp.atomic_max(bad_range, c, 1, tm)
-        value = wp.exp(wp.clamp(log_eta, -big, big))
-        if log_eta >= wp.log(q[ETA_MAX]):  # a bound is met exactly, not by exp(log)
-            value = q[ETA_MAX]
-        elif log_eta <= wp.log(q[ETA_MIN]):
-            value = q[ETA_MIN]
+        value = bounded(log_eta, q[ETA_MIN], q[ETA_MAX], wp.log(limit), c, tm, bad, bad_range)
         inv_g = q[INV_G]
         if elastic != 0 and inv_g > wp.float64(0.0):
             value = wp.float64(1.0) / (wp.float64(1.0) / value + inv_g / elastic_dt)
@@ -679,6 +695,7 @@ def grid_law_kernel(dim: int, scalar: type) -> wp.Kernel:
     location with Σ f = 0 keeps its value. A value beyond ±log(``limit``) is counted per material in
     ``bad`` with the T range in ``bad_range``, as the marker kernel does."""
     _, creep = creep_funcs()
+    bounded = bound_func()
     _, veci, _, _, _ = types(dim, scalar)
     array = wp.array(dtype=scalar, ndim=dim)
 
@@ -725,22 +742,7 @@ def grid_law_kernel(dim: int, scalar: type) -> wp.Kernel:
             if f > wp.float64(0.0):
                 q = params[m]
                 log_eta = creep(kinds[m], laws[m, 0], laws[m, 1], laws[m, 2], tm, wp.float64(0.0), wp.float64(1.0))
-                overflow = int(0)
-                if wp.isnan(log_eta):
-                    overflow = 1
-                else:
-                    log_eta = wp.clamp(log_eta, wp.log(q[ETA_MIN]), wp.log(q[ETA_MAX]))
-                    if log_eta > big or log_eta < -big:
-                        overflow = 1
-                if overflow != 0:
-                    wp.atomic_add(bad, m, 1)
-                    wp.atomic_min(bad_range, m, 0, tm)
-                    wp.atomic_max(bad_range, m, 1, tm)
-                value = wp.exp(wp.clamp(log_eta, -big, big))
-                if log_eta >= wp.log(q[ETA_MAX]):  # a bound is met exactly, not by exp(log)
-                    value = q[ETA_MAX]
-                elif log_eta <= wp.log(q[ETA_MIN]):
-                    value = q[ETA_MIN]
+                value = bounded(log_eta, q[ETA_MIN], q[ETA_MAX], big, m, tm, bad, bad_range)
                 weight += f
                 if mode == 1:
                     acc += f / value
