@@ -35,6 +35,10 @@ with ``--device cpu --cells 8 --steps 3``):
         --start-file benchmarks/results/thermal_2a_eulerian_cpu_float64_2026-12-16_s8_order4_128_128_T.npz \\
         --variant plain= --variant debiased_w1_wall='scatter:debiased;debias_weight:1;wall_relaxation:true'
 
+``--frozen`` (session 10) runs the variants with the flow frozen to the start state's own Stokes solution (its grid):
+the temperature transport alone, against the saved state and the steady T of the same v by central schemes of
+mixed orders (:func:`frozen_velocity`, :func:`steady_mixed_orders`), into ``thermal_2a_mic_frozen_*.json``.
+
 ``--plot A.json,B.json`` draws the runs of those files (Nu and v_rms error against model time) into
 ``thermal_2a_mic_runs_*.png``.
 """
@@ -189,6 +193,87 @@ def scatter_bias(scene, start_file: str, *, device: str, per_cell: int, interpol
             "row1_top_T0_minus_saved": float((w * (T0[:, -2] - data["T"][:, -2])).sum())}
 
 
+def frozen_velocity(scene, start_file: str, options: dict, *, device: str, per_cell: int, steps: int, log_every: int,
+                    name: str) -> dict:
+    """The temperature alone with the flow frozen: v is the Stokes solution of the saved Eulerian state
+    (``start_file``, its own grid), the marker cycle of ``options`` runs kinematically (markers advected by that v,
+    the temperature stage each step; ``courant``, ``per_cell`` and the cycle's keys as for the runs), and the wall Nu
+    of its nodal T is logged against the saved state's. With v exact the MIC T should tend to the Eulerian T: what
+    is left is the marker transport's own error, apart from the coupling (η, buoyancy, v). Also the steady T of the
+    same v by the central Eulerian schemes of mixed orders (advection p, Laplacian q; :func:`steady_mixed_orders`)."""
+    import warpmic as wm
+    from thermal import EulerianConvection, field_from_file
+
+    data = np.load(start_file)
+    cells = data["T"].shape[1] - 1
+    h = 1.0 / cells
+    eulerian = EulerianConvection("2a", cells, start=field_from_file(start_file), order=4)
+    faces = eulerian.velocity()
+    saved = wall_nusselt(eulerian.T, h)
+    grid = wm.Grid(cells=(cells, cells), extent=(1.0, 1.0), device=device, dtype=np.float64)
+    velocity = wm.Velocity(grid, [wm.GridField.from_numpy(grid, faces[a], at=("vx", "vy")[a]) for a in range(2)])
+    markers = wm.Markers.fill(grid, per_cell=int(options.get("per_cell", per_cell)), jitter=0.5, seed=0)
+    markers.add_field("T", field_from_file(start_file)(*markers.positions.numpy().T))
+    fluid = wm.Material("fluid", density=1.0, viscosity=1.0, thermal_conductivity=1.0, heat_capacity=1.0,
+                        thermal_expansion=1.0, reference_temperature=0.0)
+    keys = ("transfer", "subgrid_diffusion", "scatter", "debias_weight", "wall_relaxation")
+    model = wm.Model(grid, markers, wm.Materials([fluid]), velocity=velocity, temperature_bc=scene.WALLS,
+                     courant=float(options.get("courant", scene.COURANT)),
+                     thermal={k: options[k] for k in keys if k in options} or None)
+    log, acc, wall = [], [], time.perf_counter()
+    for step in range(1, steps + 1):
+        model.step()
+        acc.append(wall_nusselt(model.temperature.numpy(), h))
+        if step % log_every == 0 or step == steps:
+            row = {"step": step, "t": model.time, "seconds": time.perf_counter() - wall,
+                   "mean_temperature": float(model.temperature.numpy().mean())}
+            row.update({k: float(np.mean([a[k] for a in acc])) for k in saved})
+            row.update({f"{k}_against_saved_percent": 100.0 * (row[k] / saved[k] - 1.0) for k in saved})
+            row["nusselt_error_percent"] = 100.0 * (row["nusselt"] / scene.CASES["2a"]["nusselt"] - 1.0)
+            log.append(row)
+            acc = []
+            print(f"frozen {name} {cells}² step {step} t {row['t']:.4f}: top Nu {row['nusselt']:.4f} "
+                  f"({row['nusselt_error_percent']:+.2f} % against the published), bottom {row['nusselt_bottom']:.4f}; "
+                  f"against the saved state: top {row['nusselt_against_saved_percent']:+.2f} %, bottom "
+                  f"{row['nusselt_bottom_against_saved_percent']:+.2f} %, <T> {row['mean_temperature']:.4f} "
+                  f"({eulerian.T.mean():.4f}), {row['seconds']:.0f} s", flush=True)
+    return {"variant": name, "cells": cells, "options": options, "saved": saved,
+            "saved_mean_temperature": float(eulerian.T.mean()), "log": log}
+
+
+def steady_mixed_orders(start_file: str, orders=((4, 4), (4, 2), (2, 2), (2, 4))) -> list[dict]:
+    """The steady T of the saved state's velocity (as :func:`frozen_velocity`) solved directly,
+    u·∇T = ∇²T with the walls fixed, by central differences of order p for the advection and q for the
+    Laplacian (benchmarks/thermal.py's :func:`advection_diffusion_operator` with those weights), and its wall Nu."""
+    import scipy.sparse.linalg as spla
+
+    import thermal as TH
+
+    data = np.load(start_file)
+    cells = data["T"].shape[1] - 1
+    eulerian = TH.EulerianConvection("2a", cells, start=TH.field_from_file(start_file), order=4)
+    u = [TH.faces_to_nodes(v, a, eulerian.rigid, order=4) for a, v in enumerate(eulerian.velocity())]
+    rows = []
+    first, second = TH.FIRST_DERIVATIVE, TH.SECOND_DERIVATIVE
+    key = max(list(first) + list(second)) + 1  # a scratch order: advection p, Laplacian q
+    try:
+        for p, q in orders:
+            first[key], second[key] = first[p], second[q]
+            A = TH.advection_diffusion_operator(u, (1.0 / cells,) * 2, order=key).tolil()
+            n = cells + 1
+            b = np.zeros((n, n))
+            b[:, 0] = 1.0
+            for k in np.r_[np.arange(n) * n, np.arange(n) * n + n - 1]:  # the wall rows: T fixed
+                A[k, k] = 1.0
+            T = spla.spsolve(A.tocsc(), b.ravel()).reshape(n, n)
+            rows.append({"advection_order": p, "laplacian_order": q, "mean_temperature": float(T.mean()),
+                         **wall_nusselt(T, 1.0 / cells)})
+    finally:
+        first.pop(key, None)
+        second.pop(key, None)
+    return rows
+
+
 def plot(files: list[str], path: str) -> list[dict]:
     """Nu and v_rms error (%) against model time of the runs in ``files``: probe JSONs (``runs[].log``) or
     a ``benchmarks/thermal.py --log-every`` JSON (one ``log``, named by its file's tag)."""
@@ -238,6 +323,8 @@ def main(argv=None) -> dict:
     p.add_argument("--stokes", default="direct", choices=("direct", "scene"),
                    help="the Stokes solver: direct (scipy, CPU) or the scene's iterative default (for the GPU)")
     p.add_argument("--plot", default=None, metavar="A.json,B.json", help="instead of runs: plot these runs' errors")
+    p.add_argument("--frozen", action="store_true",
+                   help="instead of coupled runs: the variants with v frozen to --start-file's Eulerian flow (its grid)")
     p.add_argument("--tag", default="")
     p.add_argument("--results", default=str(Path(__file__).resolve().parent / "results"))
     args = p.parse_args(argv)
@@ -266,8 +353,23 @@ def main(argv=None) -> dict:
         stem = Path(args.results) / f"thermal_2a_mic_scatter_bias_{device_tag(meta)}_float64_{meta['date'][:10]}{args.tag}"
         write_json(str(stem) + ".json", {"meta": meta, "rows": rows})
         return {"meta": meta, "rows": rows}
-    start = field_from_file(args.start_file) if args.start_file else None
     variants = [v.partition("=") for v in (args.variant or ["default="])]
+    if args.frozen:
+        meta = metadata(args.device)
+        meta.update(case="2a", start=Path(args.start_file).name, markers_per_cell=args.per_cell ** 2, dtype="float64",
+                    note="the marker cycle with v frozen to the start state's flow; rows are means over each log interval")
+        rows = steady_mixed_orders(args.start_file)
+        for row in rows:
+            print(f"steady, advection order {row['advection_order']}, Laplacian order {row['laplacian_order']}: "
+                  f"top Nu {row['nusselt']:.4f}, bottom {row['nusselt_bottom']:.4f}, <T> {row['mean_temperature']:.4f}")
+        runs = []
+        stem = Path(args.results) / f"thermal_2a_mic_frozen_{device_tag(meta)}_float64_{meta['date'][:10]}{args.tag}"
+        for name, _, text in variants:
+            runs.append(frozen_velocity(scene, args.start_file, parse_options(text), device=args.device,
+                                        per_cell=args.per_cell, steps=args.steps, log_every=args.log_every, name=name))
+            write_json(str(stem) + ".json", {"meta": meta, "steady_mixed_orders": rows, "runs": runs})
+        return {"meta": meta, "steady_mixed_orders": rows, "runs": runs}
+    start = field_from_file(args.start_file) if args.start_file else None
     meta = metadata(args.device)
     meta.update(case="2a", start=Path(args.start_file).name if args.start_file else "published T0",
                 markers_per_cell=args.per_cell ** 2, stokes=args.stokes, dtype="float64",

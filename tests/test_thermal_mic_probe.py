@@ -86,3 +86,22 @@ def test_debiased_scatter_reads_the_2a_bottom_layer(probe, tmp_path):
                       "--scatter-bias", f"{state}:cubic:debiased"])
     plain, debiased = (row["bias_percent"]["nusselt_fourth_bottom"] for row in out["rows"])
     assert plain < -4.0 and -1.0 < debiased < 0.0, (plain, debiased)
+
+
+def test_frozen_velocity_mode_keeps_a_conduction_state(probe, tmp_path):
+    # a conduction state T = 1 − y has no buoyancy-free flow to freeze: its Stokes solution with ρ = 1 − T is
+    # hydrostatic (v = 0 to rounding), so the marker cycle keeps T = 1 − y: top and bottom Nu 1 and equal to the
+    # saved state's; every mixed-order steady solve gives T = 1 − y exactly (Nu 1). Catches a wrong wall row of the
+    # steady solve, an axis swap of the frozen velocity, or a Nu normalisation.
+    y = np.linspace(0.0, 1.0, 9)
+    X, Y = np.meshgrid(y, y, indexing="ij")
+    linear = tmp_path / "linear_T.npz"
+    np.savez(linear, T=1.0 - Y, x=y, y=y)
+    out = probe.main(["--frozen", "--start-file", str(linear), "--steps", "3", "--log-every", "3", "--results",
+                      str(tmp_path), "--variant", "plain="])
+    for row in out["steady_mixed_orders"]:
+        assert abs(row["nusselt"] - 1.0) < 1e-9 and abs(row["nusselt_bottom"] - 1.0) < 1e-9, row
+    last = out["runs"][0]["log"][-1]
+    assert abs(last["nusselt"] - 1.0) < 0.02 and abs(last["nusselt_bottom"] - 1.0) < 0.02, last
+    assert abs(last["nusselt_against_saved_percent"]) < 2.0, last
+    assert next(tmp_path.glob("thermal_2a_mic_frozen_*.json")).exists()
