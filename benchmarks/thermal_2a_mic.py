@@ -35,6 +35,8 @@ with ``--device cpu --cells 8 --steps 3``):
         --start-file benchmarks/results/thermal_2a_eulerian_cpu_float64_2026-12-16_s8_order4_128_128_T.npz \\
         --variant plain= --variant debiased_w1_wall='scatter:debiased;debias_weight:1;wall_relaxation:true'
 
+``--viscosity-bias FILE[:linear|cubic[:markers|nodes]]`` (session 10) measures the model's η at the viscosity
+locations of a saved state against the law at its T, row by row (:func:`viscosity_bias`).
 ``--frozen`` (session 10) runs the variants with the flow frozen to the start state's own Stokes solution (its grid):
 the temperature transport alone, against the saved state and the steady T of the same v by central schemes of
 mixed orders (:func:`frozen_velocity`, :func:`steady_mixed_orders`), into ``thermal_2a_mic_frozen_*.json``.
@@ -193,6 +195,37 @@ def scatter_bias(scene, start_file: str, *, device: str, per_cell: int, interpol
             "row1_top_T0_minus_saved": float((w * (T0[:, -2] - data["T"][:, -2])).sum())}
 
 
+def viscosity_bias(scene, start_file: str, *, device: str, per_cell: int, interpolation: str = "linear",
+                   where: str = "markers") -> dict:
+    """How far the model's η at the viscosity locations is from the law at the saved state's T: markers of the state's
+    own grid take T from the saved nodes (``interpolation`` as in :func:`scatter_bias`), the model's viscosity stages
+    run once (``where``: its ``viscosity_laws_at``; "nodes" reads the saved T itself as the grid temperature), and
+    η / exp(−γ T(x)) − 1 is averaged along each row, T(x) the mean of the location's corner nodes (the Eulerian
+    reference's η). The rows beside the walls show the one-sided marker mean."""
+    from scipy.interpolate import RegularGridInterpolator
+
+    data = np.load(start_file)
+    f = RegularGridInterpolator((data["x"], data["y"]), data["T"], method=interpolation)
+    cells = data["T"].shape[1] - 1
+    model = scene.build("2a", cells, device=device, per_cell=per_cell, stokes={"method": "direct"},
+                        viscosity_laws_at=where,
+                        initial=lambda *p: f(np.stack([np.clip(c, a[0], a[-1]) for c, a in zip(p, (data["x"], data["y"]))], axis=-1)))
+    if where == "nodes":
+        model.thermal.temperature.data.assign(data["T"])
+    model._material_properties()
+    model._scatter_viscosity()
+    gamma = scene.CASES["2a"]["gamma"]
+    T = data["T"]
+    exact = {"nodes": np.exp(-gamma * T),
+             "centers": np.exp(-gamma * 0.25 * (T[:-1, :-1] + T[1:, :-1] + T[:-1, 1:] + T[1:, 1:]))}
+    rows = {at: (100.0 * (model.viscosity_fields[at].numpy() / exact[at] - 1.0)).mean(axis=0).tolist() for at in exact}
+    margin = min(4, cells // 4)  # the interior: rows this far from the walls
+    return {"cells": cells, "interpolation": interpolation, "viscosity_laws_at": where, "start": Path(start_file).name,
+            "row_mean_error_percent": rows,
+            "interior_mean_abs_error_percent": {at: float(np.abs(100.0 * (model.viscosity_fields[at].numpy() / exact[at]
+                                                                          - 1.0))[:, margin:-margin].mean()) for at in exact}}
+
+
 def frozen_velocity(scene, start_file: str, options: dict, *, device: str, per_cell: int, steps: int, log_every: int,
                     name: str) -> dict:
     """The temperature alone with the flow frozen: v is the Stokes solution of the saved Eulerian state
@@ -323,6 +356,8 @@ def main(argv=None) -> dict:
     p.add_argument("--stokes", default="direct", choices=("direct", "scene"),
                    help="the Stokes solver: direct (scipy, CPU) or the scene's iterative default (for the GPU)")
     p.add_argument("--plot", default=None, metavar="A.json,B.json", help="instead of runs: plot these runs' errors")
+    p.add_argument("--viscosity-bias", action="append", default=None, metavar="FILE[:linear|cubic[:markers|nodes]]",
+                   help="instead of runs: η at the viscosity locations against the law at this saved state's T (repeatable)")
     p.add_argument("--frozen", action="store_true",
                    help="instead of coupled runs: the variants with v frozen to --start-file's Eulerian flow (its grid)")
     p.add_argument("--tag", default="")
@@ -351,6 +386,23 @@ def main(argv=None) -> dict:
             print(f"{row['cells']}² {row['interpolation']} {row['scatter']}, {row['markers_per_cell']} a cell: "
                   + ", ".join(f"{k} {v:+.2f} %" for k, v in rows[-1]["bias_percent"].items()), flush=True)
         stem = Path(args.results) / f"thermal_2a_mic_scatter_bias_{device_tag(meta)}_float64_{meta['date'][:10]}{args.tag}"
+        write_json(str(stem) + ".json", {"meta": meta, "rows": rows})
+        return {"meta": meta, "rows": rows}
+    if args.viscosity_bias:
+        meta = metadata(args.device)
+        meta.update(case="2a", dtype="float64", note="row means of η / exp(−γ T(x)) − 1 [%], bottom row first")
+        rows = []
+        for item in args.viscosity_bias:
+            path, _, how = item.partition(":")
+            how, _, where = how.partition(":")
+            rows.append(viscosity_bias(scene, path, device=args.device, per_cell=args.per_cell,
+                                       interpolation=how or "linear", where=where or "markers"))
+            r = rows[-1]["row_mean_error_percent"]
+            print(f"{rows[-1]['cells']}² {rows[-1]['interpolation']} {rows[-1]['viscosity_laws_at']}: centres bottom "
+                  f"{r['centers'][0]:+.1f} %, top {r['centers'][-1]:+.1f} %; nodes bottom {r['nodes'][0]:+.1f} %, row 1 "
+                  f"{r['nodes'][1]:+.1f} %, row n−1 {r['nodes'][-2]:+.1f} %, top {r['nodes'][-1]:+.1f} %; interior "
+                  + ", ".join(f"{k} {v:.2f} %" for k, v in rows[-1]["interior_mean_abs_error_percent"].items()), flush=True)
+        stem = Path(args.results) / f"thermal_2a_mic_viscosity_bias_{device_tag(meta)}_float64_{meta['date'][:10]}{args.tag}"
         write_json(str(stem) + ".json", {"meta": meta, "rows": rows})
         return {"meta": meta, "rows": rows}
     variants = [v.partition("=") for v in (args.variant or ["default="])]

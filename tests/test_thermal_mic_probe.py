@@ -105,3 +105,18 @@ def test_frozen_velocity_mode_keeps_a_conduction_state(probe, tmp_path):
     assert abs(last["nusselt"] - 1.0) < 0.02 and abs(last["nusselt_bottom"] - 1.0) < 0.02, last
     assert abs(last["nusselt_against_saved_percent"]) < 2.0, last
     assert next(tmp_path.glob("thermal_2a_mic_frozen_*.json")).exists()
+
+
+def test_viscosity_bias_of_the_marker_mean_is_one_sided_at_the_walls_and_zero_at_the_nodes(probe, tmp_path):
+    # T = 1 − y at 8²: the law from the grid T ("nodes") is the reference itself (0 % in every row); the markers'
+    # geometric mean sees only the inside markers beside a wall, warmer below the top (η too low) and colder above
+    # the bottom (too high), by ~γ ΔT ≈ 6.9 · 0.012 at the centres of the wall rows. Catches a row order or sign.
+    y = np.linspace(0.0, 1.0, 9)
+    X, Y = np.meshgrid(y, y, indexing="ij")
+    linear = tmp_path / "linear_T.npz"
+    np.savez(linear, T=1.0 - Y, x=y, y=y)
+    out = probe.main(["--results", str(tmp_path), "--viscosity-bias", str(linear), "--viscosity-bias", f"{linear}:linear:nodes"])
+    markers, nodes = (r["row_mean_error_percent"] for r in out["rows"])
+    assert markers["centers"][-1] < -4.0 and markers["centers"][0] > 4.0, markers
+    assert max(abs(v) for v in markers["centers"][2:-2]) < 1.5, markers
+    assert max(abs(v) for at in nodes for v in nodes[at]) < 1e-9, nodes
