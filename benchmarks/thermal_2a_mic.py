@@ -24,7 +24,9 @@ alone changes the top and bottom wall Nu of a saved state of its own grid (:func
         --variant default= --variant increments=transfer:increments
 
 Variant keys of the temperature cycle (session 9): ``scatter:debiased``, ``debias_weight:1``, ``wall_relaxation:true``;
-session 10: ``viscosity_laws_at:nodes`` (η = exp(−γ T) at the viscosity locations from the grid T, :class:`warpmic.Model`).
+session 10: ``viscosity_laws_at:nodes`` or ``:markers`` (η = exp(−γ T) at the viscosity locations from the grid T, or on the
+markers and averaged; :class:`warpmic.Model`); without it the scene's, ``"nodes"`` for 2a since session 10 (the runs of
+sessions 7-9 were ``"markers"``).
 ``--stokes scene`` takes the scene's iterative Stokes solver instead of the direct one (for the GPU). The session-9
 GPU command (128² from the 128² fourth-order state, the plain cycle and the best session-9 options, 100 s each;
 about 4 min on an H100 with the kernels precompiled, ``benchmarks/cuda_precompile.py script`` of the same command
@@ -79,7 +81,7 @@ def build(scene, cells: int, start, options: dict, *, device: str, per_cell: int
     return scene.build("2a", cells, device=device, per_cell=options.get("per_cell", per_cell), courant=options.get("courant", scene.COURANT),
                        stokes={"method": "direct"} if stokes == "direct" else None, thermal=thermal, initial=start,
                        viscosity_average=options.get("viscosity_average"),
-                       viscosity_laws_at=options.get("viscosity_laws_at", "markers"))
+                       viscosity_laws_at=options.get("viscosity_laws_at"))
 
 
 def wall_nusselt(T: np.ndarray, h: float) -> dict:

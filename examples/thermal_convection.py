@@ -114,6 +114,17 @@ def case_viscosity_average(case: str) -> str:
     return "geometric" if CASES[case]["gamma"] else "harmonic"
 
 
+def case_viscosity_laws_at(case: str) -> str:
+    """Where the scene evaluates ``case``'s viscosity law: ``"nodes"`` where η depends on T (2a), from the grid
+    temperature with the wall values exact (:class:`warpmic.Model`), ``"markers"`` otherwise (isoviscous: unused).
+
+    Averaged from the markers, the viscosity locations beside the isothermal walls see only the markers inside
+    (the tent reaches past the wall): at 64² the top-row centres of 2a's stiff lid were 10 % too soft and the
+    MIC run's top Nu went to +7…+8 %; with the law at the nodes it is about +3 %, v_rms −1.6 % (64², debiased
+    scatter; plain scatter and 32² in benchmarks/results/README.md, session 10)."""
+    return "nodes" if CASES[case]["gamma"] else "markers"
+
+
 def pattern(model: wm.Model) -> dict:
     """Which cell a 3D run settled into: the mid-depth nodal T projected on the box's two horizontal modes.
 
@@ -153,14 +164,15 @@ def pattern(model: wm.Model) -> dict:
 def build(case: str = "1a", cells: int = 32, *, device: str | None = None, per_cell: int = 4, seed: int = 0,
           jitter: float = 0.5,
           courant: float = COURANT, stokes: dict | None = None, thermal: dict | None = None, dtype=np.float64,
-          initial=None, viscosity_average: str | None = None, viscosity_laws_at: str = "markers") -> wm.Model:
+          initial=None, viscosity_average: str | None = None, viscosity_laws_at: str | None = None) -> wm.Model:
     """The Blankenbach ``case`` on ``cells`` × ``cells`` (per_cell markers per axis and cell, placed at random
     within ``jitter`` of a regular lattice, :meth:`warpmic.Markers.fill`).
 
     ``viscosity_average``: the marker → grid mean of η (:class:`warpmic.Model`); None (default): the
     case's, :func:`case_viscosity_average` (``"geometric"`` for 2a; isoviscous cases scatter no η).
-    ``viscosity_laws_at``: ``"markers"`` (default) or ``"nodes"``: where 2a's law η = exp(−γ T) is evaluated
-    (:class:`warpmic.Model`; ``"nodes"``: from the grid T, the wall values exact).
+    ``viscosity_laws_at``: ``"markers"`` or ``"nodes"``, where 2a's law η = exp(−γ T) is evaluated
+    (:class:`warpmic.Model`; ``"nodes"``: from the grid T, the wall values exact); None (default): the case's,
+    :func:`case_viscosity_laws_at`.
 
     ``initial``: a callable T(x, y[, z]) for the marker temperatures instead of the published initial
     field (e.g. a coarser grid's steady state: the steady state does not depend on where it starts)."""
@@ -190,7 +202,7 @@ def build(case: str = "1a", cells: int = 32, *, device: str | None = None, per_c
                     temperature_bc=walls, courant=courant, stokes={**STOKES, **(stokes or {})}, thermal=thermal,
                     viscosity_average=viscosity_average or case_viscosity_average(case),
                     flow_change=None, dt_growth=None,  # a steady state is sought: Courant alone, no transient limits
-                    viscosity_laws_at=viscosity_laws_at)
+                    viscosity_laws_at=viscosity_laws_at or case_viscosity_laws_at(case))
 
 
 def volume_nusselt(model: wm.Model) -> float:
@@ -328,11 +340,13 @@ def main(argv: list[str] | None = None) -> dict:
     parser.add_argument("--steps", type=int, default=None, help="stop after this many steps")
     parser.add_argument("--until", type=float, default=None, help="stop at this model time")
     parser.add_argument("--out", type=Path, default=Path("output/thermal_convection"), help="output directory")
+    parser.add_argument("--viscosity-laws-at", default=None, choices=("markers", "nodes"),
+                        help="where a viscosity law is evaluated (default: the case's, nodes for 2a)")
     args = parser.parse_args(argv)
 
     stokes = None if args.stokes is None else {"method": args.stokes}
     model = build(args.case, args.cells, device=args.device, per_cell=args.per_cell, courant=args.courant, stokes=stokes,
-                  thermal={"transfer": args.transfer})
+                  thermal={"transfer": args.transfer}, viscosity_laws_at=args.viscosity_laws_at)
     summary = run(model, steady=args.steady, window=args.window, steps=args.steps, until=args.until, output_dir=args.out,
                   case=args.case, span=args.span)
     args.out.mkdir(parents=True, exist_ok=True)

@@ -436,7 +436,8 @@ def test_blankenbach_2a_scene_takes_the_law_at_the_mean_temperature(device):
     gamma = math.log(1000.0)
     errors = {}
     for average in (None, "harmonic"):
-        model = scene.build("2a", 8, device=device, jitter=0.0, initial=lambda x, y: 1.0 - y, viscosity_average=average)
+        model = scene.build("2a", 8, device=device, jitter=0.0, initial=lambda x, y: 1.0 - y, viscosity_average=average,
+                            viscosity_laws_at="markers")  # the marker mean (the scene's 2a default is "nodes")
         model.step()
         worst = 0.0
         for at in ("nodes", "centers"):
@@ -447,3 +448,6 @@ def test_blankenbach_2a_scene_takes_the_law_at_the_mean_temperature(device):
         errors[average] = worst
     assert errors[None] < 1e-12, errors
     assert errors["harmonic"] > 0.03, errors
+    # since session 10 the scene evaluates 2a's law at the nodes from the grid T (tests/test_thermal_viscosity_nodes.py)
+    assert scene.case_viscosity_laws_at("2a") == "nodes" and scene.case_viscosity_laws_at("1a") == "markers"
+    assert scene.build("2a", 8, device=device).viscosity_laws_at == "nodes"
