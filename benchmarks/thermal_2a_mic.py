@@ -43,6 +43,15 @@ locations of a saved state against the law at its T, row by row (:func:`viscosit
 the temperature transport alone, against the saved state and the steady T of the same v by central schemes of
 mixed orders (:func:`frozen_velocity`, :func:`steady_mixed_orders`), into ``thermal_2a_mic_frozen_*.json``.
 
+The session-10 GPU command (128² from the 128² fourth-order state, the law at the nodes with the debiased T⁰,
+120 s of stepping; precompile with ``benchmarks/cuda_precompile.py script`` of the same command with ``--device cpu
+--cells 8 --steps 3``):
+
+    timeout 200 python3 benchmarks/thermal_2a_mic.py --device cuda --stokes scene --cells 128 --steps 100000 \\
+        --log-every 100 --max-seconds 120 --tag _s10_gpu_128 \\
+        --start-file benchmarks/results/thermal_2a_eulerian_cpu_float64_2026-12-16_s8_order4_128_128_T.npz \\
+        --variant nodes_debiased_w1='scatter:debiased;debias_weight:1;viscosity_laws_at:nodes'
+
 ``--plot A.json,B.json`` draws the runs of those files (Nu and v_rms error against model time) into
 ``thermal_2a_mic_runs_*.png``.
 """
@@ -343,6 +352,20 @@ def plot(files: list[str], path: str) -> list[dict]:
     return series
 
 
+def saved_state_rows(args, items: list[str], measure, kind: str, note: str) -> dict:
+    """One row per ``FILE[:a[:b]]`` item, ``measure(FILE, a, b)``, into ``thermal_2a_mic_<kind>_*.json``."""
+    meta = metadata(args.device)
+    meta.update(case="2a", dtype="float64", note=note)
+    rows = []
+    for item in items:
+        path, _, how = item.partition(":")
+        how, _, mode = how.partition(":")
+        rows.append(measure(path, how, mode))
+    stem = Path(args.results) / f"thermal_2a_mic_{kind}_{device_tag(meta)}_float64_{meta['date'][:10]}{args.tag}"
+    write_json(str(stem) + ".json", {"meta": meta, "rows": rows})
+    return {"meta": meta, "rows": rows}
+
+
 def main(argv=None) -> dict:
     p = argparse.ArgumentParser(description=__doc__.split("\n\n")[0])
     p.add_argument("--device", default="cpu")
@@ -376,37 +399,28 @@ def main(argv=None) -> dict:
         return {"series": series}
     scene = load_scene("thermal_convection")
     if args.scatter_bias:
-        meta = metadata(args.device)
-        meta.update(case="2a", dtype="float64", note="Nu of the bilinear marker → node scatter T⁰ against the saved state's")
-        rows = []
-        for item in args.scatter_bias:
-            path, _, how = item.partition(":")
-            how, _, scatter = how.partition(":")
-            rows.append(scatter_bias(scene, path, device=args.device, per_cell=args.per_cell,
-                                     interpolation=how or "linear", scatter=scatter or "plain"))
-            row = rows[-1]
+        def scatter_row(path, how, scatter):
+            row = scatter_bias(scene, path, device=args.device, per_cell=args.per_cell, interpolation=how or "linear",
+                               scatter=scatter or "plain")
             print(f"{row['cells']}² {row['interpolation']} {row['scatter']}, {row['markers_per_cell']} a cell: "
-                  + ", ".join(f"{k} {v:+.2f} %" for k, v in rows[-1]["bias_percent"].items()), flush=True)
-        stem = Path(args.results) / f"thermal_2a_mic_scatter_bias_{device_tag(meta)}_float64_{meta['date'][:10]}{args.tag}"
-        write_json(str(stem) + ".json", {"meta": meta, "rows": rows})
-        return {"meta": meta, "rows": rows}
+                  + ", ".join(f"{k} {v:+.2f} %" for k, v in row["bias_percent"].items()), flush=True)
+            return row
+
+        return saved_state_rows(args, args.scatter_bias, scatter_row, "scatter_bias",
+                                "Nu of the bilinear marker → node scatter T⁰ against the saved state's")
     if args.viscosity_bias:
-        meta = metadata(args.device)
-        meta.update(case="2a", dtype="float64", note="row means of η / exp(−γ T(x)) − 1 [%], bottom row first")
-        rows = []
-        for item in args.viscosity_bias:
-            path, _, how = item.partition(":")
-            how, _, where = how.partition(":")
-            rows.append(viscosity_bias(scene, path, device=args.device, per_cell=args.per_cell,
-                                       interpolation=how or "linear", where=where or "markers"))
-            r = rows[-1]["row_mean_error_percent"]
-            print(f"{rows[-1]['cells']}² {rows[-1]['interpolation']} {rows[-1]['viscosity_laws_at']}: centres bottom "
+        def viscosity_row(path, how, where):
+            row = viscosity_bias(scene, path, device=args.device, per_cell=args.per_cell, interpolation=how or "linear",
+                                 where=where or "markers")
+            r = row["row_mean_error_percent"]
+            print(f"{row['cells']}² {row['interpolation']} {row['viscosity_laws_at']}: centres bottom "
                   f"{r['centers'][0]:+.1f} %, top {r['centers'][-1]:+.1f} %; nodes bottom {r['nodes'][0]:+.1f} %, row 1 "
                   f"{r['nodes'][1]:+.1f} %, row n−1 {r['nodes'][-2]:+.1f} %, top {r['nodes'][-1]:+.1f} %; interior "
-                  + ", ".join(f"{k} {v:.2f} %" for k, v in rows[-1]["interior_mean_abs_error_percent"].items()), flush=True)
-        stem = Path(args.results) / f"thermal_2a_mic_viscosity_bias_{device_tag(meta)}_float64_{meta['date'][:10]}{args.tag}"
-        write_json(str(stem) + ".json", {"meta": meta, "rows": rows})
-        return {"meta": meta, "rows": rows}
+                  + ", ".join(f"{k} {v:.2f} %" for k, v in row["interior_mean_abs_error_percent"].items()), flush=True)
+            return row
+
+        return saved_state_rows(args, args.viscosity_bias, viscosity_row, "viscosity_bias",
+                                "row means of η / exp(−γ T(x)) − 1 [%], bottom row first")
     variants = [v.partition("=") for v in (args.variant or ["default="])]
     if args.frozen:
         meta = metadata(args.device)
