@@ -23,7 +23,10 @@ alone changes the top and bottom wall Nu of a saved state of its own grid (:func
         --start-file benchmarks/results/thermal_2a_eulerian_cpu_float64_2026-12-16_s8_order4_64_T.npz \\
         --variant default= --variant increments=transfer:increments
 
-Variant keys of the temperature cycle (session 9): ``scatter:debiased``, ``debias_weight:1``, ``wall_relaxation:true``.
+Variant keys of the temperature cycle (session 9): ``scatter:debiased``, ``debias_weight:1``, ``wall_relaxation:true``;
+session 10: ``viscosity_laws_at:nodes`` or ``:markers`` (η = exp(−γ T) at the viscosity locations from the grid T, or on the
+markers and averaged; :class:`warpmic.Model`); without it the scene's, ``"nodes"`` for 2a since session 10 (the runs of
+sessions 7-9 were ``"markers"``).
 ``--stokes scene`` takes the scene's iterative Stokes solver instead of the direct one (for the GPU). The session-9
 GPU command (128² from the 128² fourth-order state, the plain cycle and the best session-9 options, 100 s each;
 about 4 min on an H100 with the kernels precompiled, ``benchmarks/cuda_precompile.py script`` of the same command
@@ -33,6 +36,21 @@ with ``--device cpu --cells 8 --steps 3``):
         --log-every 100 --max-seconds 100 --tag _s9_gpu_128 \\
         --start-file benchmarks/results/thermal_2a_eulerian_cpu_float64_2026-12-16_s8_order4_128_128_T.npz \\
         --variant plain= --variant debiased_w1_wall='scatter:debiased;debias_weight:1;wall_relaxation:true'
+
+``--viscosity-bias FILE[:linear|cubic[:markers|nodes]]`` (session 10) measures the model's η at the viscosity
+locations of a saved state against the law at its T, row by row (:func:`viscosity_bias`).
+``--frozen`` (session 10) runs the variants with the flow frozen to the start state's own Stokes solution (its grid):
+the temperature transport alone, against the saved state and the steady T of the same v by central schemes of
+mixed orders (:func:`frozen_velocity`, :func:`steady_mixed_orders`), into ``thermal_2a_mic_frozen_*.json``.
+
+The session-10 GPU command (128² from the 128² fourth-order state, the law at the nodes with the debiased T⁰,
+120 s of stepping; precompile with ``benchmarks/cuda_precompile.py script`` of the same command with ``--device cpu
+--cells 8 --steps 3``):
+
+    timeout 200 python3 benchmarks/thermal_2a_mic.py --device cuda --stokes scene --cells 128 --steps 100000 \\
+        --log-every 100 --max-seconds 120 --tag _s10_gpu_128 \\
+        --start-file benchmarks/results/thermal_2a_eulerian_cpu_float64_2026-12-16_s8_order4_128_128_T.npz \\
+        --variant nodes_debiased_w1='scatter:debiased;debias_weight:1;viscosity_laws_at:nodes'
 
 ``--plot A.json,B.json`` draws the runs of those files (Nu and v_rms error against model time) into
 ``thermal_2a_mic_runs_*.png``.
@@ -71,7 +89,8 @@ def build(scene, cells: int, start, options: dict, *, device: str, per_cell: int
     thermal = {k: options[k] for k in keys if k in options} or None
     return scene.build("2a", cells, device=device, per_cell=options.get("per_cell", per_cell), courant=options.get("courant", scene.COURANT),
                        stokes={"method": "direct"} if stokes == "direct" else None, thermal=thermal, initial=start,
-                       viscosity_average=options.get("viscosity_average"))
+                       viscosity_average=options.get("viscosity_average"),
+                       viscosity_laws_at=options.get("viscosity_laws_at"))
 
 
 def wall_nusselt(T: np.ndarray, h: float) -> dict:
@@ -187,6 +206,118 @@ def scatter_bias(scene, start_file: str, *, device: str, per_cell: int, interpol
             "row1_top_T0_minus_saved": float((w * (T0[:, -2] - data["T"][:, -2])).sum())}
 
 
+def viscosity_bias(scene, start_file: str, *, device: str, per_cell: int, interpolation: str = "linear",
+                   where: str = "markers") -> dict:
+    """How far the model's η at the viscosity locations is from the law at the saved state's T: markers of the state's
+    own grid take T from the saved nodes (``interpolation`` as in :func:`scatter_bias`), the model's viscosity stages
+    run once (``where``: its ``viscosity_laws_at``; "nodes" reads the saved T itself as the grid temperature), and
+    η / exp(−γ T(x)) − 1 is averaged along each row, T(x) the mean of the location's corner nodes (the Eulerian
+    reference's η). The rows beside the walls show the one-sided marker mean."""
+    from scipy.interpolate import RegularGridInterpolator
+
+    data = np.load(start_file)
+    f = RegularGridInterpolator((data["x"], data["y"]), data["T"], method=interpolation)
+    cells = data["T"].shape[1] - 1
+    model = scene.build("2a", cells, device=device, per_cell=per_cell, stokes={"method": "direct"},
+                        viscosity_laws_at=where,
+                        initial=lambda *p: f(np.stack([np.clip(c, a[0], a[-1]) for c, a in zip(p, (data["x"], data["y"]))], axis=-1)))
+    if where == "nodes":
+        model.thermal.temperature.data.assign(data["T"])
+    model._material_properties()
+    model._scatter_viscosity()
+    gamma = scene.CASES["2a"]["gamma"]
+    T = data["T"]
+    exact = {"nodes": np.exp(-gamma * T),
+             "centers": np.exp(-gamma * 0.25 * (T[:-1, :-1] + T[1:, :-1] + T[:-1, 1:] + T[1:, 1:]))}
+    rows = {at: (100.0 * (model.viscosity_fields[at].numpy() / exact[at] - 1.0)).mean(axis=0).tolist() for at in exact}
+    margin = min(4, cells // 4)  # the interior: rows this far from the walls
+    return {"cells": cells, "interpolation": interpolation, "viscosity_laws_at": where, "start": Path(start_file).name,
+            "row_mean_error_percent": rows,
+            "interior_mean_abs_error_percent": {at: float(np.abs(100.0 * (model.viscosity_fields[at].numpy() / exact[at]
+                                                                          - 1.0))[:, margin:-margin].mean()) for at in exact}}
+
+
+def frozen_velocity(scene, start_file: str, options: dict, *, device: str, per_cell: int, steps: int, log_every: int,
+                    name: str) -> dict:
+    """The temperature alone with the flow frozen: v is the Stokes solution of the saved Eulerian state
+    (``start_file``, its own grid), the marker cycle of ``options`` runs kinematically (markers advected by that v,
+    the temperature stage each step; ``courant``, ``per_cell`` and the cycle's keys as for the runs), and the wall Nu
+    of its nodal T is logged against the saved state's. With v exact the MIC T should tend to the Eulerian T: what
+    is left is the marker transport's own error, apart from the coupling (η, buoyancy, v). Also the steady T of the
+    same v by the central Eulerian schemes of mixed orders (advection p, Laplacian q; :func:`steady_mixed_orders`)."""
+    import warpmic as wm
+    from thermal import EulerianConvection, field_from_file
+
+    data = np.load(start_file)
+    cells = data["T"].shape[1] - 1
+    h = 1.0 / cells
+    eulerian = EulerianConvection("2a", cells, start=field_from_file(start_file), order=4)
+    faces = eulerian.velocity()
+    saved = wall_nusselt(eulerian.T, h)
+    grid = wm.Grid(cells=(cells, cells), extent=(1.0, 1.0), device=device, dtype=np.float64)
+    velocity = wm.Velocity(grid, [wm.GridField.from_numpy(grid, faces[a], at=("vx", "vy")[a]) for a in range(2)])
+    markers = wm.Markers.fill(grid, per_cell=int(options.get("per_cell", per_cell)), jitter=0.5, seed=0)
+    markers.add_field("T", field_from_file(start_file)(*markers.positions.numpy().T))
+    fluid = wm.Material("fluid", density=1.0, viscosity=1.0, thermal_conductivity=1.0, heat_capacity=1.0,
+                        thermal_expansion=1.0, reference_temperature=0.0)
+    keys = ("transfer", "subgrid_diffusion", "scatter", "debias_weight", "wall_relaxation")
+    model = wm.Model(grid, markers, wm.Materials([fluid]), velocity=velocity, temperature_bc=scene.WALLS,
+                     courant=float(options.get("courant", scene.COURANT)),
+                     thermal={k: options[k] for k in keys if k in options} or None)
+    log, acc, wall = [], [], time.perf_counter()
+    for step in range(1, steps + 1):
+        model.step()
+        acc.append(wall_nusselt(model.temperature.numpy(), h))
+        if step % log_every == 0 or step == steps:
+            row = {"step": step, "t": model.time, "seconds": time.perf_counter() - wall,
+                   "mean_temperature": float(model.temperature.numpy().mean())}
+            row.update({k: float(np.mean([a[k] for a in acc])) for k in saved})
+            row.update({f"{k}_against_saved_percent": 100.0 * (row[k] / saved[k] - 1.0) for k in saved})
+            row["nusselt_error_percent"] = 100.0 * (row["nusselt"] / scene.CASES["2a"]["nusselt"] - 1.0)
+            log.append(row)
+            acc = []
+            print(f"frozen {name} {cells}² step {step} t {row['t']:.4f}: top Nu {row['nusselt']:.4f} "
+                  f"({row['nusselt_error_percent']:+.2f} % against the published), bottom {row['nusselt_bottom']:.4f}; "
+                  f"against the saved state: top {row['nusselt_against_saved_percent']:+.2f} %, bottom "
+                  f"{row['nusselt_bottom_against_saved_percent']:+.2f} %, <T> {row['mean_temperature']:.4f} "
+                  f"({eulerian.T.mean():.4f}), {row['seconds']:.0f} s", flush=True)
+    return {"variant": name, "cells": cells, "options": options, "saved": saved,
+            "saved_mean_temperature": float(eulerian.T.mean()), "log": log}
+
+
+def steady_mixed_orders(start_file: str, orders=((4, 4), (4, 2), (2, 2), (2, 4))) -> list[dict]:
+    """The steady T of the saved state's velocity (as :func:`frozen_velocity`) solved directly,
+    u·∇T = ∇²T with the walls fixed, by central differences of order p for the advection and q for the
+    Laplacian (benchmarks/thermal.py's :func:`advection_diffusion_operator` with those weights), and its wall Nu."""
+    import scipy.sparse.linalg as spla
+
+    import thermal as TH
+
+    data = np.load(start_file)
+    cells = data["T"].shape[1] - 1
+    eulerian = TH.EulerianConvection("2a", cells, start=TH.field_from_file(start_file), order=4)
+    u = [TH.faces_to_nodes(v, a, eulerian.rigid, order=4) for a, v in enumerate(eulerian.velocity())]
+    rows = []
+    first, second = TH.FIRST_DERIVATIVE, TH.SECOND_DERIVATIVE
+    key = max(list(first) + list(second)) + 1  # a scratch order: advection p, Laplacian q
+    try:
+        for p, q in orders:
+            first[key], second[key] = first[p], second[q]
+            A = TH.advection_diffusion_operator(u, (1.0 / cells,) * 2, order=key).tolil()
+            n = cells + 1
+            b = np.zeros((n, n))
+            b[:, 0] = 1.0
+            for k in np.r_[np.arange(n) * n, np.arange(n) * n + n - 1]:  # the wall rows: T fixed
+                A[k, k] = 1.0
+            T = spla.spsolve(A.tocsc(), b.ravel()).reshape(n, n)
+            rows.append({"advection_order": p, "laplacian_order": q, "mean_temperature": float(T.mean()),
+                         **wall_nusselt(T, 1.0 / cells)})
+    finally:
+        first.pop(key, None)
+        second.pop(key, None)
+    return rows
+
+
 def plot(files: list[str], path: str) -> list[dict]:
     """Nu and v_rms error (%) against model time of the runs in ``files``: probe JSONs (``runs[].log``) or
     a ``benchmarks/thermal.py --log-every`` JSON (one ``log``, named by its file's tag)."""
@@ -221,6 +352,20 @@ def plot(files: list[str], path: str) -> list[dict]:
     return series
 
 
+def saved_state_rows(args, items: list[str], measure, kind: str, note: str) -> dict:
+    """One row per ``FILE[:a[:b]]`` item, ``measure(FILE, a, b)``, into ``thermal_2a_mic_<kind>_*.json``."""
+    meta = metadata(args.device)
+    meta.update(case="2a", dtype="float64", note=note)
+    rows = []
+    for item in items:
+        path, _, how = item.partition(":")
+        how, _, mode = how.partition(":")
+        rows.append(measure(path, how, mode))
+    stem = Path(args.results) / f"thermal_2a_mic_{kind}_{device_tag(meta)}_float64_{meta['date'][:10]}{args.tag}"
+    write_json(str(stem) + ".json", {"meta": meta, "rows": rows})
+    return {"meta": meta, "rows": rows}
+
+
 def main(argv=None) -> dict:
     p = argparse.ArgumentParser(description=__doc__.split("\n\n")[0])
     p.add_argument("--device", default="cpu")
@@ -236,6 +381,10 @@ def main(argv=None) -> dict:
     p.add_argument("--stokes", default="direct", choices=("direct", "scene"),
                    help="the Stokes solver: direct (scipy, CPU) or the scene's iterative default (for the GPU)")
     p.add_argument("--plot", default=None, metavar="A.json,B.json", help="instead of runs: plot these runs' errors")
+    p.add_argument("--viscosity-bias", action="append", default=None, metavar="FILE[:linear|cubic[:markers|nodes]]",
+                   help="instead of runs: η at the viscosity locations against the law at this saved state's T (repeatable)")
+    p.add_argument("--frozen", action="store_true",
+                   help="instead of coupled runs: the variants with v frozen to --start-file's Eulerian flow (its grid)")
     p.add_argument("--tag", default="")
     p.add_argument("--results", default=str(Path(__file__).resolve().parent / "results"))
     args = p.parse_args(argv)
@@ -250,22 +399,45 @@ def main(argv=None) -> dict:
         return {"series": series}
     scene = load_scene("thermal_convection")
     if args.scatter_bias:
-        meta = metadata(args.device)
-        meta.update(case="2a", dtype="float64", note="Nu of the bilinear marker → node scatter T⁰ against the saved state's")
-        rows = []
-        for item in args.scatter_bias:
-            path, _, how = item.partition(":")
-            how, _, scatter = how.partition(":")
-            rows.append(scatter_bias(scene, path, device=args.device, per_cell=args.per_cell,
-                                     interpolation=how or "linear", scatter=scatter or "plain"))
-            row = rows[-1]
+        def scatter_row(path, how, scatter):
+            row = scatter_bias(scene, path, device=args.device, per_cell=args.per_cell, interpolation=how or "linear",
+                               scatter=scatter or "plain")
             print(f"{row['cells']}² {row['interpolation']} {row['scatter']}, {row['markers_per_cell']} a cell: "
-                  + ", ".join(f"{k} {v:+.2f} %" for k, v in rows[-1]["bias_percent"].items()), flush=True)
-        stem = Path(args.results) / f"thermal_2a_mic_scatter_bias_{device_tag(meta)}_float64_{meta['date'][:10]}{args.tag}"
-        write_json(str(stem) + ".json", {"meta": meta, "rows": rows})
-        return {"meta": meta, "rows": rows}
-    start = field_from_file(args.start_file) if args.start_file else None
+                  + ", ".join(f"{k} {v:+.2f} %" for k, v in row["bias_percent"].items()), flush=True)
+            return row
+
+        return saved_state_rows(args, args.scatter_bias, scatter_row, "scatter_bias",
+                                "Nu of the bilinear marker → node scatter T⁰ against the saved state's")
+    if args.viscosity_bias:
+        def viscosity_row(path, how, where):
+            row = viscosity_bias(scene, path, device=args.device, per_cell=args.per_cell, interpolation=how or "linear",
+                                 where=where or "markers")
+            r = row["row_mean_error_percent"]
+            print(f"{row['cells']}² {row['interpolation']} {row['viscosity_laws_at']}: centres bottom "
+                  f"{r['centers'][0]:+.1f} %, top {r['centers'][-1]:+.1f} %; nodes bottom {r['nodes'][0]:+.1f} %, row 1 "
+                  f"{r['nodes'][1]:+.1f} %, row n−1 {r['nodes'][-2]:+.1f} %, top {r['nodes'][-1]:+.1f} %; interior "
+                  + ", ".join(f"{k} {v:.2f} %" for k, v in row["interior_mean_abs_error_percent"].items()), flush=True)
+            return row
+
+        return saved_state_rows(args, args.viscosity_bias, viscosity_row, "viscosity_bias",
+                                "row means of η / exp(−γ T(x)) − 1 [%], bottom row first")
     variants = [v.partition("=") for v in (args.variant or ["default="])]
+    if args.frozen:
+        meta = metadata(args.device)
+        meta.update(case="2a", start=Path(args.start_file).name, markers_per_cell=args.per_cell ** 2, dtype="float64",
+                    note="the marker cycle with v frozen to the start state's flow; rows are means over each log interval")
+        rows = steady_mixed_orders(args.start_file)
+        for row in rows:
+            print(f"steady, advection order {row['advection_order']}, Laplacian order {row['laplacian_order']}: "
+                  f"top Nu {row['nusselt']:.4f}, bottom {row['nusselt_bottom']:.4f}, <T> {row['mean_temperature']:.4f}")
+        runs = []
+        stem = Path(args.results) / f"thermal_2a_mic_frozen_{device_tag(meta)}_float64_{meta['date'][:10]}{args.tag}"
+        for name, _, text in variants:
+            runs.append(frozen_velocity(scene, args.start_file, parse_options(text), device=args.device,
+                                        per_cell=args.per_cell, steps=args.steps, log_every=args.log_every, name=name))
+            write_json(str(stem) + ".json", {"meta": meta, "steady_mixed_orders": rows, "runs": runs})
+        return {"meta": meta, "steady_mixed_orders": rows, "runs": runs}
+    start = field_from_file(args.start_file) if args.start_file else None
     meta = metadata(args.device)
     meta.update(case="2a", start=Path(args.start_file).name if args.start_file else "published T0",
                 markers_per_cell=args.per_cell ** 2, stokes=args.stokes, dtype="float64",
