@@ -12,6 +12,7 @@
 #   bash benchmarks/gpu_session.sh w5b [seconds] # session 5: heat (1b/1c, stage cost, Busse), rheology, free surface
 #   bash benchmarks/gpu_session.sh w6a|w6b [s]   # session 6: the two calls of the lead's GPU run (see the parts)
 #   bash benchmarks/gpu_session.sh w8one [s]     # session 8: one call for issues 11, 13, 16 (heat, FSSA cost, sphere growth)
+#   bash benchmarks/gpu_session.sh w10 [s]       # session 10: sphere ± Galerkin, 2a MIC 128² (nodes), stage cost, FSSA cost
 #   bash benchmarks/gpu_session.sh w9 [s]        # session 9: sphere ± Galerkin, thermal stage cost, FSSA cost
 #   bash benchmarks/gpu_session.sh w7 [s]        # session 7: FSSA cost, MPI tests on CUDA ranks (carry .gpu/mpi wheels)
 # Expects warp staged by .gpu/stage.sh (PYTHONPATH=$PWD:/tmp/site) and $OUT for the results; all
@@ -139,6 +140,17 @@ case "${1:-}" in
     timeout $(( $(left) - 10 )) python benchmarks/free_surface.py --device cuda --part case2 --cells 84 240 --dt-cap 50 --wall-limit $(( $(left) - 30 )) 2>&1 | tee -a "$LOG" | tail -8
     tar -C benchmarks/results -cf "$OUT/results_w8one.tar" $(cd benchmarks/results && ls | grep -E "(thermal|multisinker|free_surface)_.*(NVIDIA|cuda)")
     ;;
+  w10)  # session 10: sphere ± Galerkin (16), 2a MIC 128² with the law at the nodes and the stage cost (11), FSSA cost (13)
+    timeout 150 python benchmarks/multisinker.py --device cuda --sphere-sizes 32,64,128 --sphere-means staircase \
+      --sphere-options '[{}, {"coarse": "galerkin"}]' --sphere-cost --suffix _galerkin_s10 2>&1 | tee -a "$LOG" | tail -10
+    timeout 170 python3 benchmarks/thermal_2a_mic.py --device cuda --stokes scene --cells 128 --steps 100000 \
+      --log-every 100 --max-seconds 120 --tag _s10_gpu_128 \
+      --start-file benchmarks/results/thermal_2a_eulerian_cpu_float64_2026-12-16_s8_order4_128_128_T.npz \
+      --variant nodes_debiased_w1='scatter:debiased;debias_weight:1;viscosity_laws_at:nodes' 2>&1 | tee -a "$LOG" | tail -8
+    timeout 70 python benchmarks/thermal.py --device cuda --no-blankenbach --stage-cost 2>&1 | tee -a "$LOG" | tail -6
+    timeout $(( $(left) - 15 )) python benchmarks/free_surface.py --device cuda --part cost --cost-sizes 64 128 256 2>&1 | tee -a "$LOG" | tail -8
+    tar -C benchmarks/results -cf "$OUT/results_w10.tar" $(cd benchmarks/results && ls | grep -E "(thermal|multisinker|free_surface)_.*(NVIDIA|cuda)")
+    ;;
   w9)  # session 9, one call for the open issues: sphere growth with/without Galerkin (16), stage cost (11), FSSA cost (13)
     timeout 170 python benchmarks/multisinker.py --device cuda --sphere-sizes 32,64,128 --sphere-means staircase \
       --sphere-options '[{}, {"coarse": "galerkin"}]' --sphere-cost --suffix _galerkin_s9 2>&1 | tee -a "$LOG" | tail -10
@@ -166,7 +178,7 @@ case "${1:-}" in
     timeout "$LIMIT" python -m pytest -q -p no:cacheprovider tests -k "cuda" 2>&1 | tee -a "$LOG" | tail -15
     ;;
   *)
-    echo "usage: $0 a|stages|b|c|all|w4a|w4b|w5a|w5b|w6a|w6b|w7|w7one|w8one|w8short|w9|tests [seconds]" >&2; exit 2
+    echo "usage: $0 a|stages|b|c|all|w4a|w4b|w5a|w5b|w6a|w6b|w7|w7one|w8one|w8short|w9|w10|tests [seconds]" >&2; exit 2
     ;;
 esac
 echo "part ${1:-} done in $(( $(date +%s) - start )) s; CUDA modules compiled on this machine so far: $(compiled_here)" | tee -a "$LOG"
