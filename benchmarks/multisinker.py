@@ -21,6 +21,8 @@ outside the clock):
   stiff edges couple; :func:`warpmic.stokes.multigrid.stiff_edge_sets`);
 - ``multigrid_galerkin``: the default with Galerkin coarse operators R A P instead of rediscretised
   ones (``coarse="galerkin"``, :mod:`warpmic.stokes.galerkin`; session 9);
+- ``multigrid_al1`` / ``multigrid_al3``: the default with the augmented-Lagrangian velocity blocks,
+  ``augmentation`` γ = 1 / 3 (A + γ G diag(η_n) Gᵀ on every level, Schur diagonal Ŝ⁻¹ − γ h_min; session 10);
 - ``direct``: scipy's sparse LU, where it fits (2D up to 256², 3D up to 24³), the reference for
   the velocity error ``err_v`` = max |v − v_direct| / max |v_direct| of each iterative row.
 
@@ -81,6 +83,9 @@ METHOD_OPTIONS = {
     "multigrid_edge": dict(method="multigrid", edge_blocks=True),  # stiff-edge blocks (session 8; the default)
     "multigrid_noedge": dict(method="multigrid", edge_blocks=False),  # the session-7 default
     "multigrid_galerkin": dict(method="multigrid", coarse="galerkin"),  # Galerkin coarse levels R A P (session 9)
+    # the augmented-Lagrangian velocity blocks A + γ G diag(η_n) Gᵀ with the shifted Schur diagonal (session 10)
+    "multigrid_al1": dict(method="multigrid", augmentation=1.0),
+    "multigrid_al3": dict(method="multigrid", augmentation=3.0),
     "direct": dict(method="direct"),
 }
 RADIUS = {2: 0.05, 3: 0.075}  # 6.4 cells at 128², 2.4 cells at 32³

@@ -275,7 +275,7 @@ class NumpyCycle:
     fine level's rigid-body deflation and stiff-edge blocks around the cycle, and the inner CG of the
     production rule (4 steps with two bodies or more)."""
 
-    def __init__(self, problem: Problem, coarse: str) -> None:
+    def __init__(self, problem: Problem, coarse: str, *, gamma: float = 0.0, inner: int | None = None) -> None:
         mg = problem.preconditioner()
         self.problem, self.coarse, self.mg = problem, coarse, mg
         levels = mg.levels
@@ -283,15 +283,19 @@ class NumpyCycle:
         self.scale = [float(np.prod([a / b for a, b in zip(f.system.grid.spacing, c.system.grid.spacing)]))
                       for f, c in zip(levels[:-1], levels[1:])]
         t0 = time.perf_counter()
-        A = [problem.A.tocsr()]
+        # session 10: the augmented-Lagrangian velocity block A_γ = A + γ h_min G D (:func:`augmented_block`)
+        A = [(problem.A if gamma == 0.0 else augmented_block(problem.K, problem.nv, problem.system, gamma)).tocsr()]
         for index, (P, scale) in enumerate(zip(self.P, self.scale)):
             if coarse == "galerkin" or (coarse == "galerkin1" and index == 0):
                 Ac = (scale * (P.T @ A[-1] @ P)).tocsr()
                 diag = Ac.diagonal()
                 empty = diag == 0.0  # the coarse Dirichlet rows (no column of P): any positive diagonal
                 Ac = (Ac + sp.diags(np.where(empty, float(np.median(diag[~empty])), 0.0))).tocsr()
-            else:
+            elif gamma == 0.0:
                 Ac = velocity_block(levels[index + 1].system).tocsr()
+            else:  # rediscretised with the same γ: the coarse system's own A + γ h G D
+                coarse_system = levels[index + 1].system
+                Ac = augmented_block(assemble(coarse_system), coarse_system.velocity_size, coarse_system, gamma).tocsr()
             Ac.eliminate_zeros()
             A.append(Ac)
         self.A = A
@@ -301,7 +305,7 @@ class NumpyCycle:
         self.lam = []
         rng = np.random.default_rng(1)
         for index, (a, dinv) in enumerate(zip(A, self.inv_diag)):
-            if coarse == "rediscretised":  # the library's own bounds: the same cycle
+            if coarse == "rediscretised" and gamma == 0.0:  # the library's own bounds: the same cycle
                 self.lam.append((levels[index].lam_min, levels[index].lam_max))
                 continue
             v = rng.standard_normal(a.shape[0])
@@ -330,6 +334,8 @@ class NumpyCycle:
                 inv.append((idx, np.linalg.inv(A[0][idx][:, idx].toarray())))
             self.edge_inv = inv
         self.inner = 4 if self.Z is not None and self.Z.shape[0] // 6 >= 2 else 1
+        if inner is not None:
+            self.inner = inner
 
     def smooth(self, index: int, x: np.ndarray, b: np.ndarray, steps: int, zero_start: bool) -> np.ndarray:
         a, dinv = self.A[index], self.inv_diag[index]
@@ -461,6 +467,103 @@ def lever_row(problem: Problem, lever: str, rtol: float) -> dict:
     inner = float(np.mean(problem.cg_iterations)) if problem.cg_iterations else float("nan")
     return dict(iterations=iterations, residual=residual, seconds=time.perf_counter() - t0, a_solves=problem.a_solves,
                 a_solve_cg=inner)
+
+
+# ------------------------------------------------------------------ session 10: augmented Lagrangian
+def augmented_block(K: sp.csr_matrix, nv: int, system: StokesSystem, gamma: float) -> sp.csr_matrix:
+    """A_γ = A + γ h_min G D: the velocity block of the augmented-Lagrangian system L K, L = [[I, γ h_min G], [0, I]].
+
+    With K = [[A, G], [D, 0]], D = diag(η_n / h_min) Gᵀ (the scaled continuity rows of :mod:`warpmic.stokes.system`),
+    γ h_min G D = γ G diag(η_n) Gᵀ: the discrete −∇(γ η_n ∇·v), a bulk viscosity γ η_n at the cell centres."""
+    K = K.tocsr()
+    h = 1.0 / float(system.inv_hmin)
+    return (K[:nv, :nv] + gamma * h * (K[:nv, nv:] @ K[nv:, :nv])).tocsr()
+
+
+AL_LEVERS = ("exact_shift", "exact_scale", "galerkin_shift", "galerkin_scale", "redisc_shift", "redisc_scale", "galerkin_cg",
+             "redisc_cg")
+
+
+def al_identity(problem: Problem, gamma: float) -> dict:
+    """The exact identity of the augmented Schur complement, dense, small grids:
+
+        S_γ = −D A_γ⁻¹ G = S (I − γ h_min S)⁻¹,  i.e.  S_γ − S = γ h_min S_γ S  (and S_γ⁻¹ = S⁻¹ − γ h_min on the
+        complement of the constants), S = −D A⁻¹ G;
+
+    returns the relative residual of that identity, and the eigenvalue range of Ŝ_γ⁻¹ S_γ for both augmented
+    diagonals (shift: Ŝ⁻¹ − γ h_min; scale: (1 + γ) Ŝ⁻¹)."""
+    problem.preconditioner()
+    nv, h = problem.nv, 1.0 / float(problem.system.inv_hmin)
+    Ag = augmented_block(problem.K, nv, problem.system, gamma).tocsc()
+    G = problem.G.toarray()
+    lu, lug = spla.splu(problem.A), spla.splu(Ag)
+    S = -(problem.D @ lu.solve(G))
+    Sg = -(problem.D @ lug.solve(G))
+    identity = float(np.abs(Sg - S - gamma * h * Sg @ S).max() / np.abs(S).max())
+    row = dict(n=problem.n, mean=problem.mean, gamma=gamma, identity_error=identity)
+    for name, diag in (("shift", problem.lumped - gamma * h), ("scale", (1.0 + gamma) * problem.lumped)):
+        mu = np.sort(np.real(np.linalg.eigvals(diag[:, None] * Sg)))
+        mu = mu[np.abs(mu) > 1e-8 * np.abs(mu).max()]  # the constant pressure (S_γ's null space)
+        row.update({f"{name}_min": float(mu.min()), f"{name}_max": float(mu.max()), f"{name}_condition": float(mu.max() / mu.min())})
+    return row
+
+
+def al_row(problem: Problem, lever: str, gamma: float, rtol: float) -> dict:
+    """FGMRES on the ORIGINAL K (its true residual) with the right preconditioner P_γ⁻¹ L, L = [[I, γ h_min G], [0, I]]
+    (K P_γ⁻¹ L = L⁻¹ (K_γ P_γ⁻¹) L: the augmented system's spectrum), P_γ = [[Â_γ, G], [0, Ŝ_γ]]:
+    ``exact``: Â_γ⁻¹ by LU (or CG with the Galerkin cycle to 1e-10 above ``lu_max``), ``galerkin`` / ``redisc``: the
+    numpy V-cycle on A_γ (:class:`NumpyCycle`); Ŝ_γ⁻¹ ``shift`` Ŝ⁻¹ − γ h_min (the exact identity's shift) or
+    ``scale`` (1 + γ) Ŝ⁻¹. ``<coarse>_cg``: CG on A_γ v = b_u with that cycle (the cycle's quality on A_γ)."""
+    t0 = time.perf_counter()
+    problem.preconditioner()
+    nv, h = problem.nv, 1.0 / float(problem.system.inv_hmin)
+    kind, pressure_kind = lever.split("_")
+    extra = {}
+    Ag = augmented_block(problem.K, nv, problem.system, gamma)
+    if kind == "exact":
+        if problem.n <= problem.lu_max:
+            lu = spla.splu(Ag.tocsc(), permc_spec="MMD_AT_PLUS_A", options=dict(SymmetricMode=True))
+            velocity = lu.solve
+        else:
+            cycle = NumpyCycle(problem, "galerkin", gamma=gamma)
+            counts = []
+
+            def velocity(r):
+                x, k = cg(cycle.A[0], cycle.velocity, r, rtol=problem.cg_rtol)
+                counts.append(k)
+                return x
+            extra["a_solve_cg"] = counts
+    else:
+        cycle = NumpyCycle(problem, COARSE[kind], gamma=gamma)
+        extra = dict(setup_seconds=cycle.setup_seconds, nnz_per_row=",".join(f"{v:.0f}" for v in cycle.nnz_per_row),
+                     levels=len(cycle.A), inner=cycle.inner)
+        velocity = cycle.velocity
+        if pressure_kind == "cg":
+            _, k = cg(cycle.A[0], velocity, problem.b[:nv], rtol=rtol)
+            return dict(iterations=k, residual=float("nan"), seconds=time.perf_counter() - t0, **extra)
+    diag = problem.lumped - gamma * h if pressure_kind == "shift" else (1.0 + gamma) * problem.lumped
+
+    def apply(r):
+        p = diag * r[nv:]
+        v = velocity(r[:nv] - problem.G @ (p - gamma * h * r[nv:]))  # r_u + γ h G r_p − G p
+        return np.concatenate([v, p])
+
+    x, iterations, history = fgmres(lambda v: problem.K @ v, apply, problem.b, rtol=rtol, max_iterations=problem.max_iterations)
+    residual = float(np.linalg.norm(problem.b - problem.K @ x) / np.linalg.norm(problem.b))
+    to_1e6 = next((k for k, value in enumerate(history) if value <= 1e-6), None)
+    if "a_solve_cg" in extra:
+        extra["a_solve_cg"] = float(np.mean(extra["a_solve_cg"])) if extra["a_solve_cg"] else float("nan")
+    return dict(iterations=iterations, to_1e6=to_1e6, residual=residual, seconds=time.perf_counter() - t0, **extra)
+
+
+def al_cycle_factor(problem: Problem, coarse: str, gamma: float, *, k: int = 3) -> dict:
+    """The largest |eigenvalues| of the error propagator I − M⁻¹A_γ of one deflated, edge-block V-cycle on A_γ (no inner
+    CG; ARPACK): the cycle's convergence factor on the augmented block."""
+    cycle = NumpyCycle(problem, COARSE[coarse], gamma=gamma, inner=1)
+    A0 = cycle.A[0]
+    op = spla.LinearOperator(A0.shape, matvec=lambda x: x - cycle.velocity(A0 @ x), dtype=np.float64)
+    values = spla.eigs(op, k=k, which="LM", tol=1e-3, return_eigenvectors=False)
+    return dict(n=problem.n, mean=problem.mean, coarse=coarse, gamma=gamma, factor=[float(v) for v in np.sort(np.abs(values))[::-1]])
 
 
 # the cell viscosity in the lumped Schur diagonal (:func:`cell_viscosity`): the production's own cell value, or the
@@ -615,13 +718,17 @@ def main() -> None:
     parser.add_argument("--diagonals", default="lumped", help=f"with --spectrum: the lumped-diagonal variants, of {DIAGONALS}")
     parser.add_argument("--dense-max", type=int, default=4096)
     parser.add_argument("--suffix", default="")
+    parser.add_argument("--gammas", default="", help="session 10: augmentation factors γ for --al-levers / --al-identity / --al-factor")
+    parser.add_argument("--al-levers", default="", help=f"session 10: augmented-Lagrangian levers, of {AL_LEVERS}")
+    parser.add_argument("--al-identity", action="store_true", help="session 10: check S_γ − S = γ h S_γ S (dense; small grids)")
+    parser.add_argument("--al-factor", default="", help="session 10: 'galerkin' and/or 'redisc': the V-cycle's factor on A_γ")
     parser.add_argument("--vcycle-modes", default="", help="'off', 'on' or 'off,on': the V-cycle's slowest error "
                         "modes without / with the stiff-edge blocks (--k of them)")
     args = parser.parse_args()
     wp.init()
     device = wp.get_device(args.device)
     levers = [] if args.levers == "none" else args.levers.split(",")
-    rows, spectra, modes = [], [], []
+    rows, spectra, modes, identities, factors = [], [], [], [], []
     for mean in args.means.split(","):
         for n in (int(v) for v in args.sizes.split(",")):
             problem = Problem(n, mean, device)
@@ -635,6 +742,21 @@ def main() -> None:
                     row.update(factor_seconds=problem.factor_seconds, factor_nnz=problem.factor_nnz)
                 rows.append(row)
                 print({k: (f"{v:.3g}" if isinstance(v, float) else v) for k, v in row.items()}, flush=True)
+            gammas = [float(g) for g in args.gammas.split(",") if g]
+            for gamma in gammas if args.al_identity else ():
+                row = al_identity(problem, gamma)
+                identities.append(row)
+                print({k: (f"{v:.4g}" if isinstance(v, float) else v) for k, v in row.items()}, flush=True)
+            for coarse in (v for v in args.al_factor.split(",") if v):
+                for gamma in gammas:
+                    row = al_cycle_factor(problem, coarse, gamma)
+                    factors.append(row)
+                    print(row, flush=True)
+            for lever in (v for v in args.al_levers.split(",") if v):
+                for gamma in gammas:
+                    row = dict(n=n, mean=mean, lever="al_" + lever, gamma=gamma, **al_row(problem, lever, gamma, args.rtol))
+                    rows.append(row)
+                    print({k: (f"{v:.3g}" if isinstance(v, float) else v) for k, v in row.items()}, flush=True)
             for blocks in (v for v in args.vcycle_modes.split(",") if v):
                 row = vcycle_modes(problem, k=args.k, edge_blocks=blocks == "on")
                 modes.append(row)
@@ -659,6 +781,8 @@ def main() -> None:
         write_json(str(RESULTS / f"{stem}_spectrum.json"), dict(meta=meta, spectra=spectra))
     if modes:
         write_json(str(RESULTS / f"{stem}_vcycle_modes.json"), dict(meta=meta, vcycle_modes=modes))
+    if identities or factors:
+        write_json(str(RESULTS / f"{stem}_al.json"), dict(meta=meta, identities=identities, cycle_factors=factors))
 
 
 if __name__ == "__main__":

@@ -53,7 +53,8 @@ def diagonal_kernel(dim: int, scalar: type, d: int):
         return (read(eta_s, shift(n, j, 1)) * hi + read(eta_s, n) * lo) * inv_h[j] * inv_h[j]
 
     @wp.func
-    def diagonal(eta_c: array, eta_a: array, eta_b: array, bc: BC, n: veci, cells: veci, inv_h: vec, fs: FSSA) -> scalar:
+    def diagonal(eta_c: array, eta_a: array, eta_b: array, bc: BC, n: veci, cells: veci, inv_h: vec, fs: FSSA,
+                 gamma: scalar) -> scalar:
         if n[d] == cells[d] and bc.open_hi != 0:  # free-surface row (stokes_kernels module doc)
             diag_open = two * read(eta_c, shift(n, d, -1)) * inv_h[d] * inv_h[d]
             if fs.enabled != 0:
@@ -67,21 +68,25 @@ def diagonal_kernel(dim: int, scalar: type, d: int):
             diag += shear_part(eta_b, n, b, bc.sign[2], bc.sign[3], cells, inv_h)
         if fs.enabled != 0:
             diag += fssa_diagonal(fs, n, d, cells, inv_h)
+        if gamma != scalar(0.0):  # the augmented Lagrangian's γ (η_n(n) + η_n(n − e_d)) / h_d² (stokes_kernels doc)
+            diag += gamma * (read(eta_c, n) + read(eta_c, shift(n, d, -1))) * inv_h[d] * inv_h[d]
         return diag
 
     if dim == 2:
 
         @wp.kernel(module="unique", enable_backward=False)
-        def diagonal2(eta_c: array, eta_a: array, eta_b: array, bc: BC, cells: veci, inv_h: vec, inv_diag: array, fssa: FSSA):
+        def diagonal2(eta_c: array, eta_a: array, eta_b: array, bc: BC, cells: veci, inv_h: vec, inv_diag: array, fssa: FSSA,
+                      augmentation: scalar):
             i, j = wp.tid()
-            inv_diag[i, j] = one / diagonal(eta_c, eta_a, eta_b, bc, veci(i, j), cells, inv_h, fssa)
+            inv_diag[i, j] = one / diagonal(eta_c, eta_a, eta_b, bc, veci(i, j), cells, inv_h, fssa, augmentation)
 
         return diagonal2
 
     @wp.kernel(module="unique", enable_backward=False)
-    def diagonal3(eta_c: array, eta_a: array, eta_b: array, bc: BC, cells: veci, inv_h: vec, inv_diag: array, fssa: FSSA):
+    def diagonal3(eta_c: array, eta_a: array, eta_b: array, bc: BC, cells: veci, inv_h: vec, inv_diag: array, fssa: FSSA,
+                  augmentation: scalar):
         i, j, k = wp.tid()
-        inv_diag[i, j, k] = one / diagonal(eta_c, eta_a, eta_b, bc, veci(i, j, k), cells, inv_h, fssa)
+        inv_diag[i, j, k] = one / diagonal(eta_c, eta_a, eta_b, bc, veci(i, j, k), cells, inv_h, fssa, augmentation)
 
     return diagonal3
 
@@ -610,6 +615,19 @@ for _scalar in SCALARS:
     gram_schmidt_kernels(_scalar)
     random_kernel(_scalar)
     block_kernel(_scalar)
+
+
+@functools.cache
+def add_constant_kernel(scalar: type):
+    """x[i] += c (flat): the augmented Lagrangian's shift of the lumped Schur diagonal, Ŝ⁻¹ − γ h_min
+    (:class:`warpmic.stokes.multigrid.MultigridPreconditioner`, ``augmentation``)."""
+
+    @wp.kernel(module="unique", enable_backward=False)
+    def add_constant(x: wp.array(dtype=scalar), c: scalar):
+        i = wp.tid()
+        x[i] = x[i] + c
+
+    return add_constant
 
 
 @functools.cache

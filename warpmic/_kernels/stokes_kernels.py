@@ -51,6 +51,15 @@ uniform, so it may be added by a second launch over the list of the nodes where 
 surface band and internal interfaces), the momentum kernel then skipping it; the same operator to
 rounding. The free-surface row's FSSA traction stays in the momentum kernel either way.
 
+Augmented Lagrangian (``augmentation`` γ, the last argument of the momentum kernels; issue 16, session 10): the
+interior momentum rows gain the grad-div term of a bulk viscosity γ η_n at the cell centres,
+
+    F_d(n) += γ [η_n(n) (∇·v)(n) − η_n(n − e_d) (∇·v)(n − e_d)] / h_d,
+
+(∇·v)(c) the continuity rows' divergence (so the velocity block becomes A + γ G diag(η_n) Gᵀ, symmetric positive
+definite, with A's sparsity pattern). The multigrid preconditioner applies it to its velocity blocks only
+(:mod:`warpmic.stokes.multigrid`); γ = 0 (every other launch) skips it and changes no bit of F.
+
 Compressibility (elastic, ``Compressibility.enabled``; contract 6 of issue 12): the continuity row
 becomes ∇·v + β (P − P_old) = 0, β = 1/(K Δt) [1/(Pa s)] at the cell centres,
 
@@ -297,15 +306,39 @@ def momentum_kernel(dim: int, scalar: type, d: int, homogeneous: bool = False):
     read, _ = index_funcs(dim, scalar)
     shift, own, other, normal_stress, shear_stress, dirichlet_scale, _ = stencil_funcs(dim, scalar, homogeneous)
     put = component_funcs(dim, scalar)[1]
-    half = scalar(0.5)
+    half, two = scalar(0.5), scalar(2.0)
     FSSA = fssa_type(dim, scalar)
     fssa_term = fssa_funcs(dim, scalar, homogeneous)[0]
     a, b = tangential_axes(dim, d)
 
     @wp.func
+    def cross_divergence(xa: array, xb: array, dir_a: array, dir_b: array, w: scalar, c: veci, cells: veci,
+                         inv_h: vec) -> scalar:
+        """Σ_{j≠d} ∂v_j/∂x_j at centre c (the continuity rows' differences; Dirichlet wall values times w)."""
+        s = (other(xa, dir_a, w, shift(c, a, 1), a, cells) - other(xa, dir_a, w, c, a, cells)) * inv_h[a]
+        if wp.static(dim == 3):
+            s += (other(xb, dir_b, w, shift(c, b, 1), b, cells) - other(xb, dir_b, w, c, b, cells)) * inv_h[b]
+        return s
+
+    @wp.func
+    def augmented_normal(xd: array, xa: array, xb: array, eta_c: array, bc: BC, dir_a: array, dir_b: array, w: scalar,
+                         n: veci, cells: veci, inv_h: vec, gamma: scalar) -> scalar:
+        """[σ'_dd + γ η_n ∇·v](n) − [...](n − e_d), over h_d, at an interior v_d node n: the normal stresses with
+        the augmented Lagrangian's bulk viscosity, η_n ((2 + γ) ∂v_d/∂x_d + γ Σ_{j≠d} ∂v_j/∂x_j) at each centre."""
+        c = shift(n, d, -1)
+        v = own(xd, bc, w, n, d, a, b, cells)
+        hi = (own(xd, bc, w, shift(n, d, 1), d, a, b, cells) - v) * inv_h[d]
+        lo = (v - own(xd, bc, w, c, d, a, b, cells)) * inv_h[d]
+        k = two + gamma
+        s = read(eta_c, n) * (k * hi + gamma * cross_divergence(xa, xb, dir_a, dir_b, w, n, cells, inv_h))
+        s -= read(eta_c, c) * (k * lo + gamma * cross_divergence(xa, xb, dir_a, dir_b, w, c, cells, inv_h))
+        return s * inv_h[d]
+
+    @wp.func
     def residual(
         xd: array, xa: array, xb: array, p: array, eta_c: array, eta_a: array, eta_b: array,
         force: array, bc: BC, dir_a: array, dir_b: array, w: scalar, n: veci, cells: veci, inv_h: vec, fs: FSSA,
+        gamma: scalar,
     ) -> scalar:
         if n[d] == cells[d] and bc.open_hi != 0:  # free surface: −(σ'_dd − P)(top cell) / h_d + w f_d
             c = shift(n, d, -1)
@@ -320,8 +353,12 @@ def momentum_kernel(dim: int, scalar: type, d: int, homogeneous: bool = False):
             if wp.static(homogeneous):
                 return -dirichlet_scale(eta_c, n, d, cells, inv_h) * read(xd, n)
             return dirichlet_scale(eta_c, n, d, cells, inv_h) * (w * read(bc.dirichlet, n) - read(xd, n))
-        f = (normal_stress(xd, bc, eta_c, w, n, d, a, b, cells, inv_h)
-             - normal_stress(xd, bc, eta_c, w, shift(n, d, -1), d, a, b, cells, inv_h)) * inv_h[d]
+        f = scalar(0.0)
+        if gamma != scalar(0.0):  # augmented Lagrangian: ∂_d(γ η_n ∇·v), a bulk viscosity γ η_n (module doc)
+            f = augmented_normal(xd, xa, xb, eta_c, bc, dir_a, dir_b, w, n, cells, inv_h, gamma)
+        else:
+            f = (normal_stress(xd, bc, eta_c, w, n, d, a, b, cells, inv_h)
+                 - normal_stress(xd, bc, eta_c, w, shift(n, d, -1), d, a, b, cells, inv_h)) * inv_h[d]
         f += (shear_stress(xd, bc, xa, dir_a, eta_a, w, shift(n, a, 1), d, a, a, b, cells, inv_h)
               - shear_stress(xd, bc, xa, dir_a, eta_a, w, n, d, a, a, b, cells, inv_h)) * inv_h[a]
         if wp.static(dim == 3):
@@ -340,11 +377,12 @@ def momentum_kernel(dim: int, scalar: type, d: int, homogeneous: bool = False):
         def momentum2(
             xd: array, xa: array, xb: array, p: array, eta_c: array, eta_a: array, eta_b: array,
             force: array, bc: BC, dir_a: array, dir_b: array, w: scalar, cells: veci, inv_h: vec,
-            alpha: scalar, y: array, beta: scalar, out: array, fssa: FSSA,
+            alpha: scalar, y: array, beta: scalar, out: array, fssa: FSSA, augmentation: scalar,
         ):
             i, j = wp.tid()
             n = veci(i, j)
-            f = residual(xd, xa, xb, p, eta_c, eta_a, eta_b, force, bc, dir_a, dir_b, w, n, cells, inv_h, fssa)
+            f = residual(xd, xa, xb, p, eta_c, eta_a, eta_b, force, bc, dir_a, dir_b, w, n, cells, inv_h, fssa,
+                         augmentation)
             out[i, j] = alpha * f + beta * y[i, j]
 
         return momentum2
@@ -353,11 +391,11 @@ def momentum_kernel(dim: int, scalar: type, d: int, homogeneous: bool = False):
     def momentum3(
         xd: array, xa: array, xb: array, p: array, eta_c: array, eta_a: array, eta_b: array,
         force: array, bc: BC, dir_a: array, dir_b: array, w: scalar, cells: veci, inv_h: vec,
-        alpha: scalar, y: array, beta: scalar, out: array, fssa: FSSA,
+        alpha: scalar, y: array, beta: scalar, out: array, fssa: FSSA, augmentation: scalar,
     ):
         i, j, k = wp.tid()
         n = veci(i, j, k)
-        f = residual(xd, xa, xb, p, eta_c, eta_a, eta_b, force, bc, dir_a, dir_b, w, n, cells, inv_h, fssa)
+        f = residual(xd, xa, xb, p, eta_c, eta_a, eta_b, force, bc, dir_a, dir_b, w, n, cells, inv_h, fssa, augmentation)
         out[i, j, k] = alpha * f + beta * y[i, j, k]
 
     return momentum3

@@ -147,8 +147,14 @@ def assemble(system: StokesSystem) -> sp.csr_matrix:
     return (-F).tocsr()
 
 
-def velocity_block(system: StokesSystem, K: sp.csr_matrix | None = None) -> sp.csr_matrix:
-    """The velocity-velocity block A of K (symmetric positive definite)."""
-    K = assemble(system) if K is None else K
+def velocity_block(system: StokesSystem, K: sp.csr_matrix | None = None, *, augmentation: float = 0.0) -> sp.csr_matrix:
+    """The velocity-velocity block A of K (symmetric positive definite); with ``augmentation`` γ the augmented
+    Lagrangian's A_γ = A + γ h_min G D = A + γ G diag(η_n) Gᵀ (K = [[A, G], [D, 0]], D = diag(η_n / h_min) Gᵀ
+    the scaled continuity rows): the velocity block of L K, L = [[I, γ h_min G], [0, I]]
+    (:mod:`warpmic._kernels.stokes_kernels`, "Augmented Lagrangian")."""
+    K = (assemble(system) if K is None else K).tocsr()
     nv = system.velocity_size
-    return K[:nv, :nv].tocsr()
+    A = K[:nv, :nv].tocsr()
+    if augmentation == 0.0:
+        return A
+    return (A + (float(augmentation) / float(system.inv_hmin)) * (K[:nv, nv:] @ K[nv:, :nv])).tocsr()

@@ -123,7 +123,7 @@ def probe(level, matrix: SparseMatrix, colours: wp.array, e: wp.array, y: wp.arr
     n = system.velocity_size
     for c in range(dim * 3**dim):
         wp.launch(kernels.probe_vector, dim=n, inputs=[colours, c, e], device=dev)
-        level.system._launch(e, 0.0, -1.0, None, 0.0, y, velocity_only=True)  # y = A e (the V-cycle's apply_A)
+        level.apply_A(e, y)  # y = A e (augmented where the level is: ``augmentation``)
         wp.launch(kernels.probe_scatter, dim=(matrix.width, n), inputs=[colours, matrix.columns, y, c, matrix.values],
                   device=dev)
 

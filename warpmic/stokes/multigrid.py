@@ -263,6 +263,19 @@ class _Level:
         self.dense = None
         self.fused = False  # residuals b − A x by the fused sweep (MultigridPreconditioner's ``fused``)
         self.matrix = None  # a Galerkin level's operator (.galerkin.SparseMatrix), applied instead of the stencil
+        self.augmentation = 0.0  # γ of this level's augmented velocity block A + γ G diag(η_n) Gᵀ (``augmentation``)
+
+    def augment(self, gamma: float) -> None:
+        """Make this level's velocity block the augmented one (γ > 0), with its own diagonal (the system's
+        cached one stays the plain block's: the rounding floor and the lumped Schur read it)."""
+        self.augmentation = float(gamma)
+        if gamma != 0.0:
+            self.inv_diag = wp.zeros_like(self.inv_diag)
+            self.fill_diagonal()
+
+    def fill_diagonal(self) -> None:
+        """inv_diag = 1 / diagonal of this level's velocity block (a stencil level's, augmented or not)."""
+        self.system._fill_inv_diag(self.inv_diag, augmentation=self.augmentation)
 
     def apply_A(self, x: wp.array, out: wp.array, *, alpha: float = 1.0, y: wp.array | None = None, beta: float = 0.0) -> None:
         """out = α A x + β y (A = velocity block)."""
@@ -272,7 +285,7 @@ class _Level:
         if self.fused and alpha == -1.0 and beta == 1.0 and y is not None:
             fused_sweeps.residual(self.system, x, y, out)
             return
-        self.system._launch(x, 0.0, -alpha, y, beta, out, velocity_only=True)
+        self.system._launch(x, 0.0, -alpha, y, beta, out, velocity_only=True, augmentation=self.augmentation)
 
 
 def transfer(fine: _Level, coarse: _Level, *, restrict: bool, source: wp.array | None = None,
@@ -507,6 +520,26 @@ def stiff_edge_sets(system: StokesSystem, *, contrast: float = 100.0, max_size: 
     return out
 
 
+def _check_augmentation(gamma, system: StokesSystem, *, fused: bool, schur: str) -> float:
+    """``augmentation`` checked (a finite γ ≥ 0) against what the augmented preconditioner supports."""
+    try:
+        value = float(gamma)
+    except (TypeError, ValueError):
+        raise ValueError(f"augmentation must be a finite number ≥ 0, got {gamma!r}") from None
+    if not (math.isfinite(value) and value >= 0.0):
+        raise ValueError(f"augmentation must be a finite number ≥ 0, got {gamma!r}")
+    if value == 0.0:
+        return 0.0
+    why = ("a free surface (its continuity rows read the surface velocity)" if system.open_axis >= 0 else
+           "compressibility (a pressure term in the continuity rows)" if system.compressible else
+           "FSSA (its Schur mode is the plain block's)" if system.fssa_enabled else
+           "fused=True (the fused sweeps are the plain stencil's)" if fused else
+           f"schur={schur!r} (the augmented Schur diagonal is the lumped one's)" if schur != "lumped" else None)
+    if why is not None:
+        raise ValueError(f"augmentation={value!r} does not support {why}; use augmentation=0")
+    return value
+
+
 class MultigridPreconditioner:
     """V-cycle on the velocity block plus the Schur-complement pressure scaling (module doc).
 
@@ -534,7 +567,9 @@ class MultigridPreconditioner:
                  inner_iterations: int | None = None, smoothing_growth: int = 1, deflate: bool | str = "auto",
                  use_cuda_graph: bool = True, precision: str = "working", fused: bool = False,
                  reuse_tolerance: float = 0.1, schur: str = "lumped", schur_cycles: int = 4,
-                 schur_fssa: bool | str = True, edge_blocks: bool = True, coarse: str = "rediscretised") -> None:
+                 schur_fssa: bool | str = True, edge_blocks: bool = True, coarse: str = "rediscretised",
+                 augmentation: float = 0.0) -> None:
+        self.augmentation = _check_augmentation(augmentation, system, fused=fused, schur=schur)
         if coarse not in COARSE:
             raise ValueError(f"coarse must be one of {COARSE}, got {coarse!r}")
         self.coarse = coarse
@@ -573,7 +608,8 @@ class MultigridPreconditioner:
                 self._system32, smoothing_steps=smoothing_steps, coarsest_size=coarsest_size, max_levels=max_levels,
                 eigen_iterations=eigen_iterations, viscosity_mean=viscosity_mean, cycle=cycle,
                 chebyshev_interval=chebyshev_interval, inner_iterations=1, smoothing_growth=smoothing_growth,
-                deflate=False, use_cuda_graph=False, fused=fused, schur_fssa=False, edge_blocks=False, coarse=coarse)
+                deflate=False, use_cuda_graph=False, fused=fused, schur_fssa=False, edge_blocks=False, coarse=coarse,
+                augmentation=augmentation)
             max_levels = 1
         self.system = system
         self.reuse_tolerance = float(reuse_tolerance)
@@ -616,6 +652,8 @@ class MultigridPreconditioner:
         self.fused = bool(fused)  # fused sweeps (:mod:`.fused`): same values, fewer bytes per sweep
         for level in self.levels:
             level.fused = self.fused
+            if self.augmentation != 0.0:  # every level's velocity block augmented with the same γ (module doc)
+                level.augment(self.augmentation)
         self._galerkin = None
         if self.coarse == "galerkin" and len(self.levels) > 1:
             from .galerkin import GalerkinHierarchy
@@ -696,6 +734,9 @@ class MultigridPreconditioner:
         coefficients alone, so a restarted run repeats an uninterrupted one bit for bit.
         """
         system, grid = self.system, self.system.grid
+        if self.augmentation != 0.0:
+            _check_augmentation(self.augmentation, system, fused=self.fused, schur=self.schur)  # FSSA / β set since
+            self.levels[0].fill_diagonal()  # the fine level's own augmented diagonal (the system's is refilled by update)
         if self._cycle32 is not None:
             self._cast_viscosity()
             self._cycle32.refresh(reuse=reuse)
@@ -703,7 +744,7 @@ class MultigridPreconditioner:
             coarsen_viscosity(fine.system, coarse.system, mean=self.viscosity_mean)
             coarsen_fssa(fine.system, coarse.system)
             if coarse.matrix is None:  # a Galerkin level's diagonal comes from its matrix (below)
-                coarse.system._fill_inv_diag(coarse.inv_diag)
+                coarse.fill_diagonal()
         if self._galerkin is not None:  # R A P on every coarse level, from the fine operator as it is now
             self._galerkin.update()
             for level in self.levels[1:]:
@@ -714,7 +755,8 @@ class MultigridPreconditioner:
             term = fssa_schur.coarse_term(coarsest.system)  # its FSSA term (issue 13): kept within reuse_tolerance too
             if (coarsest.dense is None or self._stale(self._inverted_eta, eta, reuse)
                     or fssa_schur.coarse_term_moved(self._inverted_fssa, term, self.reuse_tolerance, reuse)):
-                block = velocity_block(coarsest.system) if coarsest.matrix is None else coarsest.matrix.scipy()
+                block = (velocity_block(coarsest.system, augmentation=coarsest.augmentation) if coarsest.matrix is None
+                         else coarsest.matrix.scipy())
                 A_inv = dense_inverse(block.toarray()).astype(grid.dtype)
                 if coarsest.dense is None:
                     coarsest.dense = wp.array(A_inv, dtype=grid.scalar, device=grid.device)
@@ -775,6 +817,9 @@ class MultigridPreconditioner:
         wp.launch(MK.schur_kernel(dim, grid.scalar), dim=system.shapes[dim], device=grid.device,
                   inputs=[dv[0], dv[1], dv[2] if dim == 3 else system.dummy, system.eta["centers"], system.cells_v,
                           system.inv_h_v, system.inv_hmin, self.schur_inv, system.open_axis, system.compressibility])
+        if self.augmentation != 0.0:  # Ŝ_γ⁻¹ = Ŝ⁻¹ − γ h_min, from the exact S_γ⁻¹ = S⁻¹ − γ h_min (module doc)
+            wp.launch(MK.add_constant_kernel(grid.scalar), dim=self.schur_inv.size, device=grid.device,
+                      inputs=[self.schur_inv.flatten(), grid.scalar(-self.augmentation / float(system.inv_hmin))])
 
     def _bfbt_setup(self) -> None:
         """w-BFBT weights s = 1/w at the velocity nodes from the velocity diagonal (:data:`SCHUR`), the
@@ -1087,7 +1132,10 @@ class MultigridPreconditioner:
             if self._fssa_mode is not None:  # FSSA: c = zᵀ r_p, added below (.fssa_schur)
                 self._fssa_mode.measure(p_in)
         # b = r_u − G p̂: the momentum rows of F_0 at zero velocity are −G p̂
-        system._launch(self._zero_velocity(), 0.0, 1.0, self.input[:nv], 1.0, top.b, velocity_only=True, pressure=system.views(self.output)[dim])
+        pressure = system.views(self.output)[dim]
+        if self.augmentation != 0.0:  # L r = [r_u + γ h_min G r_p, r_p] first: b = r_u − G (p̂ − γ h_min r_p) (module doc)
+            pressure = self._augmented_pressure(p_in, p_out)
+        system._launch(self._zero_velocity(), 0.0, 1.0, self.input[:nv], 1.0, top.b, velocity_only=True, pressure=pressure)
         if self.inner_iterations <= 1:
             self._velocity_solve()
             out_v = self.output[:nv]
@@ -1133,6 +1181,16 @@ class MultigridPreconditioner:
             inner(r, z, rho_new)
             tape.launch(direction, dim=n, inputs=[rho_new, rho, z, p], device=dev)
             rho, rho_new = rho_new, rho
+
+    def _augmented_pressure(self, p_in: wp.array, p_out: wp.array) -> wp.array:
+        """p̂ − γ h_min r_p at the cells (grid-shaped; device only: capturable)."""
+        system = self.system
+        if not hasattr(self, "_p_augmented"):
+            self._p_augmented = system.grid.zeros("centers")
+        sc = system.grid.scalar
+        tape.launch(K.vector_kernels(sc).axpby, dim=p_in.shape[0], device=system.grid.device,
+                    inputs=[sc(-self.augmentation / float(system.inv_hmin)), p_in, sc(1.0), p_out, self._p_augmented.flatten()])
+        return self._p_augmented
 
     def _zero_velocity(self) -> wp.array:
         if not hasattr(self, "_zv"):
@@ -1316,7 +1374,7 @@ def default_restart(size: int, itemsize: int, *, flexible: bool = False, budget_
 _PRECONDITIONER_OPTIONS = ("smoothing_steps", "coarsest_size", "viscosity_mean", "cycle", "chebyshev_interval",
                            "eigen_iterations", "inner_iterations", "smoothing_growth", "deflate", "use_cuda_graph",
                            "precision", "fused", "reuse_tolerance", "schur", "schur_cycles", "schur_fssa", "edge_blocks",
-                           "coarse")
+                           "coarse", "augmentation")
 
 
 def preconditioner_options(options: dict) -> dict:

@@ -750,9 +750,11 @@ class StokesSystem:
 
     # ------------------------------------------------------------------ operator
     def _launch(self, x: wp.array, w: float, alpha: float, y: wp.array | None, beta: float, out: wp.array,
-                *, velocity_only: bool = False, pressure: wp.array | None = None) -> None:
+                *, velocity_only: bool = False, pressure: wp.array | None = None, augmentation: float = 0.0) -> None:
         """out = α F_w(x) + β y; F_1 is the full residual, F_0 = −K x. ``velocity_only``: momentum rows
-        of the velocity block alone (pressure taken as ``pressure``, default 0), for the multigrid."""
+        of the velocity block alone (pressure taken as ``pressure``, default 0), for the multigrid.
+        ``augmentation`` γ: the momentum rows with the augmented Lagrangian's grad-div term (stokes_kernels
+        doc; the multigrid's augmented velocity blocks), 0: without (the system's own operator)."""
         dim, grid, sc = self.dim, self.grid, self.grid.scalar
         xs = self.views(x) if not velocity_only else self._velocity_views(x)
         outs = self.views(out) if not velocity_only else self._velocity_views(out)
@@ -774,7 +776,7 @@ class StokesSystem:
                     self.eta[shear_location(dim, d, a)], self.eta[shear_location(dim, d, b)] if b >= 0 else self.dummy,
                     self.force[d], self.bc[d], self.dirichlet[a], self.dirichlet[b] if b >= 0 else self.dummy,
                     sc(w), self.cells_v, self.inv_h_v, sc(alpha), ys[d], sc(beta if y is not None else 0.0), outs[d],
-                    self.fssa[d],
+                    self.fssa[d], sc(augmentation),
                 ],
                 device=grid.device,
             )
@@ -859,7 +861,8 @@ class StokesSystem:
             self._fill_inv_diag(self._inv_diag)
         return self._inv_diag
 
-    def _fill_inv_diag(self, out: wp.array) -> None:
+    def _fill_inv_diag(self, out: wp.array, *, augmentation: float = 0.0) -> None:
+        """out = 1 / diagonal of the velocity block (with ``augmentation`` γ: of the augmented block, stokes_kernels doc)."""
         from .._kernels import multigrid_kernels as MK
 
         views = self._velocity_views(out)
@@ -868,7 +871,7 @@ class StokesSystem:
             wp.launch(MK.diagonal_kernel(self.dim, self.grid.scalar, d), dim=self.shapes[d], device=self.grid.device,
                       inputs=[self.eta["centers"], self.eta[shear_location(self.dim, d, a)],
                               self.eta[shear_location(self.dim, d, b)] if b >= 0 else self.dummy,
-                              self.bc[d], self.cells_v, self.inv_h_v, views[d], self.fssa[d]])
+                              self.bc[d], self.cells_v, self.inv_h_v, views[d], self.fssa[d], self.grid.scalar(augmentation)])
 
     def rounding_floor(self, x: wp.array) -> float:
         """The smallest residual norm floating point can be expected to reach near x:
