@@ -275,11 +275,15 @@ class NumpyCycle:
     fine level's rigid-body deflation and stiff-edge blocks around the cycle, and the inner CG of the
     production rule (4 steps with two bodies or more)."""
 
-    def __init__(self, problem: Problem, coarse: str, *, gamma: float = 0.0, inner: int | None = None) -> None:
+    def __init__(self, problem: Problem, coarse: str, *, gamma: float = 0.0, inner: int | None = None,
+                 smoother: str = "jacobi", transfer: str = "multilinear") -> None:
         mg = problem.preconditioner()
         self.problem, self.coarse, self.mg = problem, coarse, mg
         levels = mg.levels
-        self.P = [transfer_matrix(f, c) for f, c in zip(levels[:-1], levels[1:])]
+        if transfer == "rt0" and coarse != "galerkin":
+            raise ValueError("the rt0 prolongation is built for Galerkin coarse levels")
+        self.P = [transfer_matrix(f, c) if transfer == "multilinear" else rt0_transfer(f.system, c.system)
+                  for f, c in zip(levels[:-1], levels[1:])]
         self.scale = [float(np.prod([a / b for a, b in zip(f.system.grid.spacing, c.system.grid.spacing)]))
                       for f, c in zip(levels[:-1], levels[1:])]
         t0 = time.perf_counter()
@@ -301,16 +305,18 @@ class NumpyCycle:
         self.A = A
         self.setup_seconds = time.perf_counter() - t0
         self.nnz_per_row = [a.nnz / a.shape[0] for a in A]
-        self.inv_diag = [1.0 / a.diagonal() for a in A]
+        # session 10: "star": additive Schwarz over vertex stars in place of the diagonal (:func:`star_smoother`)
+        self.inv_diag = [1.0 / a.diagonal() if smoother == "jacobi" else star_smoother(a, level.system)
+                         for a, level in zip(A[:-1], levels[:-1])] + [1.0 / A[-1].diagonal()]
         self.lam = []
         rng = np.random.default_rng(1)
         for index, (a, dinv) in enumerate(zip(A, self.inv_diag)):
-            if coarse == "rediscretised" and gamma == 0.0:  # the library's own bounds: the same cycle
+            if coarse == "rediscretised" and gamma == 0.0 and smoother == "jacobi":  # the library's own bounds
                 self.lam.append((levels[index].lam_min, levels[index].lam_max))
                 continue
             v = rng.standard_normal(a.shape[0])
             for _ in range(mg.eigen_iterations):
-                w = dinv * (a @ v)
+                w = _scaled(dinv, a @ v)
                 lam = np.linalg.norm(w) / np.linalg.norm(v)
                 v = w / np.linalg.norm(w)
             lo, hi = mg.chebyshev_interval
@@ -344,12 +350,12 @@ class NumpyCycle:
         sigma = theta / delta
         rho = 1.0 / sigma
         r = b.copy() if zero_start else b - a @ x
-        d = dinv * r / theta
+        d = _scaled(dinv, r) / theta
         for _ in range(steps):
             rho_new = 1.0 / (2.0 * sigma - rho)
             r = r - a @ d
             x = x + d
-            d = rho_new * rho * d + 2.0 * rho_new / delta * dinv * r
+            d = rho_new * rho * d + 2.0 * rho_new / delta * _scaled(dinv, r)
             rho = rho_new
         return x
 
@@ -397,6 +403,58 @@ class NumpyCycle:
             rz, rz_old = r @ z, rz
             p = z + (rz / rz_old) * p
         return x
+
+
+def _scaled(smoother, r: np.ndarray) -> np.ndarray:
+    """The smoother's preconditioner on r: a diagonal inverse (array) or an additive-Schwarz matrix."""
+    return smoother * r if isinstance(smoother, np.ndarray) else smoother @ r
+
+
+def star_patches(system: StokesSystem) -> np.ndarray:
+    """The vertex stars of the staggered velocity (session 10): for each grid vertex, the (up to 4 in 2D, 12 in 3D)
+    velocity nodes on the faces that contain it, as flat velocity indices (−1 padded). A star holds the discrete
+    curl of the vertex's edge functions (the 4 faces around each edge at the vertex), so additive Schwarz over
+    stars resolves the divergence-free near-kernel of A + γ G diag(η) Gᵀ (Schöberl 1999; Farrell et al. 2019)."""
+    grid, dim = system.grid, system.dim
+    cells = np.array(grid.cells)
+    vertices = np.stack(np.meshgrid(*[np.arange(c + 1) for c in cells], indexing="ij"), -1).reshape(-1, dim)
+    columns = []
+    for d in range(dim):
+        shape = np.array(system.shapes[d])
+        others = [j for j in range(dim) if j != d]
+        for offsets in np.ndindex(*(2,) * (dim - 1)):
+            m = vertices.copy()
+            for j, o in zip(others, offsets):
+                m[:, j] -= o
+            ok = np.all((m >= 0) & (m < shape), axis=1)
+            flat = system.offsets[d] + np.ravel_multi_index(tuple(np.clip(m, 0, shape - 1).T), tuple(shape))
+            columns.append(np.where(ok, flat, -1))
+    return np.stack(columns, -1)
+
+
+def star_smoother(A: sp.csr_matrix, system: StokesSystem) -> sp.csr_matrix:
+    """B = Σ_v R_vᵀ A_v⁻¹ R_v over the vertex stars (:func:`star_patches`), A_v the star's block of A."""
+    patches = star_patches(system)
+    A = A.tocsr()
+    size = patches.shape[1]
+    used = patches >= 0
+    safe = np.where(used, patches, 0)
+    # A_v[k, l] = A[patch[k], patch[l]]: the rows of every patch stacked, read at the patch's columns
+    rows = A[safe.ravel()].tocoo()
+    patch = rows.row // size
+    blocks = np.zeros((patches.shape[0], size, size))
+    for l in range(size):
+        hit = rows.col == safe[patch, l]
+        blocks[patch[hit], rows.row[hit] % size, l] += rows.data[hit]
+    mask = used[:, :, None] & used[:, None, :]
+    eye = np.broadcast_to(np.eye(size), blocks.shape)
+    blocks = np.where(mask, blocks, eye)
+    inverse = np.where(mask, np.linalg.inv(blocks), 0.0)
+    rows = np.broadcast_to(safe[:, :, None], blocks.shape)
+    cols = np.broadcast_to(safe[:, None, :], blocks.shape)
+    B = sp.coo_matrix((inverse[mask], (rows[mask], cols[mask])), shape=A.shape).tocsr()
+    B.sum_duplicates()
+    return B
 
 
 def cg(A, precondition, f: np.ndarray, *, rtol: float, max_iterations: int = 400) -> tuple[np.ndarray, int]:
@@ -471,17 +529,14 @@ def lever_row(problem: Problem, lever: str, rtol: float) -> dict:
 
 # ------------------------------------------------------------------ session 10: augmented Lagrangian
 def augmented_block(K: sp.csr_matrix, nv: int, system: StokesSystem, gamma: float) -> sp.csr_matrix:
-    """A_γ = A + γ h_min G D: the velocity block of the augmented-Lagrangian system L K, L = [[I, γ h_min G], [0, I]].
-
-    With K = [[A, G], [D, 0]], D = diag(η_n / h_min) Gᵀ (the scaled continuity rows of :mod:`warpmic.stokes.system`),
-    γ h_min G D = γ G diag(η_n) Gᵀ: the discrete −∇(γ η_n ∇·v), a bulk viscosity γ η_n at the cell centres."""
-    K = K.tocsr()
-    h = 1.0 / float(system.inv_hmin)
-    return (K[:nv, :nv] + gamma * h * (K[:nv, nv:] @ K[nv:, :nv])).tocsr()
+    """A_γ = A + γ h_min G D = A + γ G diag(η_n) Gᵀ, the augmented-Lagrangian velocity block of the library
+    (:func:`warpmic.stokes.assembly.velocity_block` with ``augmentation``; K = [[A, G], [D, 0]])."""
+    return velocity_block(system, K, augmentation=gamma)
 
 
 AL_LEVERS = ("exact_shift", "exact_scale", "galerkin_shift", "galerkin_scale", "redisc_shift", "redisc_scale", "galerkin_cg",
-             "redisc_cg")
+             "redisc_cg", "redisc-star_shift", "galerkin-star_shift", "redisc-star_cg", "galerkin-star_cg", "galerkin-rt0_shift",
+             "galerkin-star-rt0_shift", "galerkin-star-rt0_cg", "galerkin-rt0_cg")
 
 
 def al_identity(problem: Problem, gamma: float) -> dict:
@@ -534,7 +589,7 @@ def al_row(problem: Problem, lever: str, gamma: float, rtol: float) -> dict:
                 return x
             extra["a_solve_cg"] = counts
     else:
-        cycle = NumpyCycle(problem, COARSE[kind], gamma=gamma)
+        cycle = _al_cycle(problem, kind, gamma)
         extra = dict(setup_seconds=cycle.setup_seconds, nnz_per_row=",".join(f"{v:.0f}" for v in cycle.nnz_per_row),
                      levels=len(cycle.A), inner=cycle.inner)
         velocity = cycle.velocity
@@ -556,10 +611,53 @@ def al_row(problem: Problem, lever: str, gamma: float, rtol: float) -> dict:
     return dict(iterations=iterations, to_1e6=to_1e6, residual=residual, seconds=time.perf_counter() - t0, **extra)
 
 
+def _al_cycle(problem: Problem, kind: str, gamma: float, **options) -> NumpyCycle:
+    """The numpy cycle of an AL lever's kind: ``redisc`` / ``galerkin``, then (dash-separated) ``star``: the
+    vertex-star additive-Schwarz smoother (:func:`star_smoother`) in place of the diagonal, ``rt0``: the
+    divergence-preserving prolongation (:func:`rt0_transfer`; Galerkin, even sizes)."""
+    tokens = kind.replace("star", "-star").replace("--", "-").split("-")
+    return NumpyCycle(problem, COARSE[tokens[0]], gamma=gamma, smoother="star" if "star" in tokens else "jacobi",
+                      transfer="rt0" if "rt0" in tokens else "multilinear", **options)
+
+
+def rt0_transfer(fine: StokesSystem, coarse: StokesSystem) -> sp.csr_matrix:
+    """The lowest-order Raviart-Thomas prolongation of the staggered velocity (session 10): v_d linear along d
+    (a fine face on a coarse face takes its value, one between two takes their mean) and constant across d
+    within the coarse cell, so a coarse field's fine divergence is its coarse divergence on each fine cell and
+    divergence-free fields stay divergence-free (the grad-div term's kernel is preserved). Nested (even) cell
+    counts only; Dirichlet rows and columns (the walls normal to d) dropped, as :func:`transfer_matrix` does."""
+    blocks = []
+    for d in range(fine.dim):
+        factors = []
+        for k in range(fine.dim):
+            nf, nc = fine.grid.cells[k], coarse.grid.cells[k]
+            if nf != 2 * nc:
+                raise ValueError(f"rt0_transfer needs nested levels (even cell counts), got {nf} → {nc}")
+            if k == d:  # faces 0..nf: even ones on a coarse face, odd ones midway
+                i = np.arange(nf + 1)
+                rows = np.concatenate([i, i[1::2]])
+                cols = np.concatenate([np.where(i % 2 == 0, i // 2, (i - 1) // 2), (i[1::2] + 1) // 2])
+                vals = np.concatenate([np.where(i % 2 == 0, 1.0, 0.5), np.full(i[1::2].size, 0.5)])
+                M = sp.coo_matrix((vals, (rows, cols)), shape=(nf + 1, nc + 1)).tocsr()
+                keep_f, keep_c = np.ones(nf + 1), np.ones(nc + 1)
+                keep_f[[0, -1]] = keep_c[[0, -1]] = 0.0
+                M = sp.diags(keep_f) @ M @ sp.diags(keep_c)
+            else:  # cell-centred along k: the coarse cell's value
+                M = sp.coo_matrix((np.ones(nf), (np.arange(nf), np.arange(nf) // 2)), shape=(nf, nc)).tocsr()
+            factors.append(M)
+        block = factors[0]
+        for M in factors[1:]:
+            block = sp.kron(block, M)
+        blocks.append(block)
+    P = sp.block_diag(blocks).tocsr()
+    P.eliminate_zeros()
+    return P
+
+
 def al_cycle_factor(problem: Problem, coarse: str, gamma: float, *, k: int = 3) -> dict:
     """The largest |eigenvalues| of the error propagator I − M⁻¹A_γ of one deflated, edge-block V-cycle on A_γ (no inner
     CG; ARPACK): the cycle's convergence factor on the augmented block."""
-    cycle = NumpyCycle(problem, COARSE[coarse], gamma=gamma, inner=1)
+    cycle = _al_cycle(problem, coarse, gamma, inner=1)
     A0 = cycle.A[0]
     op = spla.LinearOperator(A0.shape, matvec=lambda x: x - cycle.velocity(A0 @ x), dtype=np.float64)
     values = spla.eigs(op, k=k, which="LM", tol=1e-3, return_eigenvectors=False)

@@ -121,6 +121,11 @@ STOKES_SCRIPT = textwrap.dedent(
                         coarse="galerkin")
         wm.StokesSolver(grid, method="multigrid", coarsest_size=20, rtol=1e-3, bc={top: "free_surface"},
                         coarse="galerkin").solve(eta, density=lambda *x: 1.0 + x[0])
+        # the augmented-Lagrangian blocks (session 10): the grad-div term's divergences next to every wall (no-slip
+        # and free-slip ghosts), its diagonal, the Schur shift, on rediscretised and Galerkin levels
+        for coarse in ("rediscretised", "galerkin"):
+            wm.solve_stokes(grid, viscosity=two, density=lambda *x: x[-1], method="multigrid", rtol=1e-3, coarsest_size=20,
+                            coarse=coarse, augmentation=2.0, bc={"left": "no_slip"})
         from warpmic.surface import Topography
         for wall in (False, True):
             surface = Topography(grid, 0.9 if not wall else 1.0, wall=wall)

@@ -179,3 +179,26 @@ def test_3d_multisinker_default_count_with_edge_blocks():
     assert sol.residual <= max(1e-8, sol.floor)
     assert sol.iterations <= 36, sol.iterations
     assert int(np.argmax(history <= 1e-6)) <= 24
+
+
+def test_3d_multisinker_augmented_lagrangian_takes_fewer_iterations():
+    """The same 3D 16³ case with the augmented-Lagrangian velocity blocks (``augmentation=3``, session 10): 26
+    FGMRES iterations and 15 to reach 1e-6 against the default's 30 and 20 (CPU, float64, measured), and the
+    residual it reports is the ORIGINAL system's, recomputed here with the assembled K (not the augmented
+    system's, which the preconditioner P_γ⁻¹ L never forms). Catches an augmented preconditioner that loses its
+    Schur shift Ŝ⁻¹ − γ h_min (with (1 + γ) Ŝ⁻¹ instead: 32 iterations, 27 to 1e-6, in the numpy harness
+    ``benchmarks/stokes_levers.py``, whose cycle takes 20 / 15 with the shift), or a solve that stops on the
+    augmented residual."""
+    scene = MultiSinker(3, 8, contrast=1e6, radius=0.075, seed=0)
+    grid = wm.Grid((16,) * 3, (1.0,) * 3, device="cpu")
+    spec = dict(viscosity=scene.viscosity, density=scene.density)
+    with warnings.catch_warnings():
+        warnings.simplefilter("ignore", StokesFloorWarning)
+        plain = wm.solve_stokes(grid, rtol=1e-8, max_iterations=60, **spec)
+        sol = wm.solve_stokes(grid, rtol=1e-8, max_iterations=60, augmentation=3.0, **spec)
+    history = np.asarray(sol.residuals)
+    assert sol.residual <= max(1e-8, sol.floor)
+    assert _independent_residual(sol, spec, grid) <= max(1e-8, sol.floor) * 1.01
+    assert sol.iterations <= 28 and sol.iterations < plain.iterations, (sol.iterations, plain.iterations)
+    reach = int(np.argmax(history <= 1e-6))
+    assert reach <= 17 and reach < int(np.argmax(np.asarray(plain.residuals) <= 1e-6)), reach

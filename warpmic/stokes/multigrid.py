@@ -83,6 +83,27 @@ doubling; a coarse matrix holds 115-170 entries a row (3D), so each cycle costs 
 rediscretised one on the CPU (64³: 185 s against 111 s) and the option is not the default
 (benchmarks/results/README.md, "Session 9, Stokes").
 
+Augmented Lagrangian (option ``augmentation`` γ ≥ 0, session 10; default 0: the preconditioner above, launch for
+launch): every level's velocity block becomes A_γ = A + γ G diag(η_n) Gᵀ (the grad-div term of a bulk viscosity
+γ η_n at the cell centres, in the momentum kernels: :mod:`warpmic._kernels.stokes_kernels`), with its own diagonal
+and Chebyshev bounds (rediscretised levels from their coarse η_n; Galerkin levels by probing the augmented fine
+operator; the coarsest inverse, deflation and stiff-edge blocks of A_γ). The outer FGMRES still runs on the original
+K, so it stops on, and reports, the original system's true residual: with L = [[I, γ h_min G], [0, I]] the
+augmented system is L K (the scaled continuity rows are D = diag(η_n / h_min) Gᵀ, so γ h_min G D = γ G diag(η_n) Gᵀ),
+and the preconditioner is P_γ⁻¹ L, P_γ = [[Â_γ, G], [0, Ŝ_γ]]: K P_γ⁻¹ L = L⁻¹ (L K P_γ⁻¹) L has the augmented
+system's spectrum, and applying it costs one more cell vector operation (v = Â_γ⁻¹ (r_u − G (p̂ − γ h_min r_p))).
+The Schur diagonal is shifted, Ŝ_γ⁻¹ = Ŝ⁻¹ − γ h_min, from the exact identity S_γ⁻¹ = S⁻¹ − γ h_min (off the
+constants; S_γ = S (I − γ h_min S)⁻¹ by Woodbury), which squeezes the preconditioned Schur spectrum toward 1
+(staircase sphere 12³, dense: κ(Ŝ_γ⁻¹ S_γ) 2.57 / 1.89 / 1.48 / 1.19 at γ = 0 / 1 / 3 / 10; the (1 + γ) Ŝ⁻¹
+scaling instead gives 2.34 / 2.20 / 2.67).
+Measured (CPU, float64, rtol 1e-8; benchmarks/results/README.md, "Session 10, Stokes"): with exact velocity solves
+the outer counts drop (sphere 32³ 14 → 10 at γ = 3, 8 sinkers 16³ 21 → 11 at γ = 10), but the Chebyshev-Jacobi
+V-cycle contracts A_γ worse as γ grows (grad-div near-kernel; 16³ sphere factor 0.81 / 0.83 / 0.87 / 0.93 at γ =
+0 / 1 / 3 / 10), so the library's counts move little: 3D 8 sinkers at 1e6 16³ 30 → 26 (γ = 3), 32³ 24 → 21
+(γ = 1), 64³ 28 → 27 (γ = 1), the staircase sphere 32³ / 48³ 23 / 24 unchanged, each application ~20-30 % dearer.
+Not the default. Closed boxes only: a free surface, compressibility, FSSA, ``fused=True`` and the BFBT ``schur``
+options raise.
+
 Schur options (``schur``, session 7): ``"lumped"`` (default) is the diagonal above; ``"wbfbt"`` and
 ``"lsc"`` are the BFBT approximation (Elman et al. 2006; Rudi, Stadler & Ghattas 2017)
 
@@ -558,6 +579,7 @@ class MultigridPreconditioner:
     _edge_eta = None  # the viscosities of the last stiff-edge set-up (``reuse``)
     edge_setups = 0  # stiff-edge set-ups that found blocks (graphs holding none survive a refresh)
     coarse = "rediscretised"
+    augmentation = 0.0  # the augmented-Lagrangian γ (module doc; the distributed preconditioner keeps 0)
     _inverted_fssa = None  # the coarsest level's FSSA term when its inverse was computed (fssa_schur.coarse_term)
     _galerkin = None  # the Galerkin coarse matrices (.galerkin.GalerkinHierarchy) with coarse="galerkin"
 
