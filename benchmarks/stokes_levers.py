@@ -79,7 +79,7 @@ sys.path.insert(0, str(ROOT / "benchmarks"))
 import warpmic as wm  # noqa: E402
 from warpmic.stokes.assembly import assemble, velocity_block  # noqa: E402
 from warpmic.stokes.krylov import givens  # noqa: E402
-from warpmic.stokes.galerkin import transfer_matrix  # noqa: E402
+from warpmic.stokes.galerkin import kronecker_transfer, transfer_matrix  # noqa: E402
 from warpmic.stokes.multigrid import MultigridPreconditioner, rigid_body_modes, stiff_edge_sets, transfer  # noqa: E402
 from warpmic.stokes.system import StokesSystem  # noqa: E402
 from _common import metadata, write_json, write_table  # noqa: E402
@@ -645,13 +645,8 @@ def rt0_transfer(fine: StokesSystem, coarse: StokesSystem) -> sp.csr_matrix:
             else:  # cell-centred along k: the coarse cell's value
                 M = sp.coo_matrix((np.ones(nf), (np.arange(nf), np.arange(nf) // 2)), shape=(nf, nc)).tocsr()
             factors.append(M)
-        block = factors[0]
-        for M in factors[1:]:
-            block = sp.kron(block, M)
-        blocks.append(block)
-    P = sp.block_diag(blocks).tocsr()
-    P.eliminate_zeros()
-    return P
+        blocks.append(factors)
+    return kronecker_transfer(blocks)
 
 
 def al_cycle_factor(problem: Problem, coarse: str, gamma: float, *, k: int = 3) -> dict:

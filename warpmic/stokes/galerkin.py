@@ -27,7 +27,7 @@ from .._kernels import galerkin_kernels as GK
 from .._kernels.lattice import types
 from . import _tape as tape
 
-__all__ = ["SparseMatrix", "GalerkinHierarchy", "transfer_matrix"]
+__all__ = ["SparseMatrix", "GalerkinHierarchy", "transfer_matrix", "kronecker_transfer"]
 
 _COMPONENTS = ("vx", "vy", "vz")
 _INDEX_LIMIT = 2**31 - 1  # entries of one array the int32 kernel indices reach
@@ -241,8 +241,17 @@ def transfer_matrix(fine, coarse) -> sp.csr_matrix:
                     keep_f[-1] = keep_c[-1] = 0.0
                 M = sp.diags(keep_f) @ M @ sp.diags(keep_c)
             factors.append(M)
-        block = factors[0]
-        for M in factors[1:]:
+        blocks.append(factors)
+    return kronecker_transfer(blocks)
+
+
+def kronecker_transfer(factors: list[list[sp.csr_matrix]]) -> sp.csr_matrix:
+    """The block-diagonal transfer over the velocity components whose component d is the Kronecker product of its
+    1D factors along each axis (``factors[d][k]``: fine × coarse along axis k)."""
+    blocks = []
+    for per_axis in factors:
+        block = per_axis[0]
+        for M in per_axis[1:]:
             block = sp.kron(block, M)
         blocks.append(block)
     P = sp.block_diag(blocks).tocsr()

@@ -102,7 +102,9 @@ V-cycle contracts A_γ worse as γ grows (grad-div near-kernel; 16³ sphere fact
 0 / 1 / 3 / 10), so the library's counts move little: 3D 8 sinkers at 1e6 16³ 30 → 26 (γ = 3), 32³ 24 → 21
 (γ = 1), 64³ 28 → 27 (γ = 1), the staircase sphere 32³ / 48³ 23 / 24 unchanged, each application ~20-30 % dearer.
 Not the default. Closed boxes only: a free surface, compressibility, FSSA, ``fused=True`` and the BFBT ``schur``
-options raise.
+options raise. The numpy harness (``benchmarks/stokes_levers.py``) names the next lever: Galerkin coarse levels built
+with the divergence-preserving lowest-order Raviart-Thomas prolongation instead of the multilinear one (coarse rows of
+~20 entries): 8 sinkers 22 / 22 / 24 iterations at 16³ / 32³ / 64³ (16 at 32³ with γ = 3) against 30 / 24 / 28.
 
 Schur options (``schur``, session 7): ``"lumped"`` (default) is the diagonal above; ``"wbfbt"`` and
 ``"lsc"`` are the BFBT approximation (Elman et al. 2006; Rudi, Stadler & Ghattas 2017)
@@ -567,7 +569,9 @@ class MultigridPreconditioner:
     ``reuse_tolerance``: the relative viscosity change up to which ``refresh(reuse=True)`` keeps the
     coarsest inverse and the deflation (:meth:`refresh`). ``coarse``: the coarse velocity operators,
     ``"rediscretised"`` (default: each level's stencil with the coarsened viscosities) or
-    ``"galerkin"`` (R A P of the level above, :mod:`.galerkin`; module doc)."""
+    ``"galerkin"`` (R A P of the level above, :mod:`.galerkin`; module doc). ``augmentation``: γ ≥ 0 of the
+    augmented-Lagrangian velocity blocks A + γ G diag(η_n) Gᵀ and the shifted Schur diagonal Ŝ⁻¹ − γ h_min
+    (module doc; 0, the default: the plain preconditioner)."""
 
     schur = "lumped"  # class defaults, for subclasses that build their levels without this __init__
     schur_cycles = 4  # (the distributed preconditioner of warpmic.parallel)
