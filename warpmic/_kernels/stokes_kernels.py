@@ -58,7 +58,8 @@ interior momentum rows gain the grad-div term of a bulk viscosity γ η_n at the
 
 (∇·v)(c) the continuity rows' divergence (so the velocity block becomes A + γ G diag(η_n) Gᵀ, symmetric positive
 definite, with A's sparsity pattern). The multigrid preconditioner applies it to its velocity blocks only
-(:mod:`warpmic.stokes.multigrid`); γ = 0 (every other launch) skips it and changes no bit of F.
+(:mod:`warpmic.stokes.multigrid`), by the ``augmented`` kernel variants; every other launch is the plain kernel,
+which ignores the argument.
 
 Compressibility (elastic, ``Compressibility.enabled``; contract 6 of issue 12): the continuity row
 becomes ∇·v + β (P − P_old) = 0, β = 1/(K Δt) [1/(Pa s)] at the cell centres,
@@ -294,12 +295,14 @@ def fssa_funcs(dim: int, scalar: type, homogeneous: bool = False):
 
 
 @functools.cache
-def momentum_kernel(dim: int, scalar: type, d: int, homogeneous: bool = False):
+def momentum_kernel(dim: int, scalar: type, d: int, homogeneous: bool = False, augmented: bool = False):
     """out = alpha * F_d(x) + beta * y on every v_d node (F_d of the module doc).
 
     ``homogeneous``: the variant for w = 0 and P = 0 (the velocity block of the multigrid), which
     reads neither the pressure, the forcing nor the boundary values (two of the ten arrays a v_d
-    node reads); it gives the general kernel's values up to the sign of a zero."""
+    node reads); it gives the general kernel's values up to the sign of a zero. ``augmented``: the
+    variant with the augmented Lagrangian's grad-div term of coefficient ``augmentation`` (module doc);
+    the others take that argument and ignore it, so their code is the plain operator's."""
     vec, veci, _, _, _ = types(dim, scalar)
     array = wp.array(dtype=scalar, ndim=dim)
     BC = bc_type(dim, scalar)
@@ -353,8 +356,7 @@ def momentum_kernel(dim: int, scalar: type, d: int, homogeneous: bool = False):
             if wp.static(homogeneous):
                 return -dirichlet_scale(eta_c, n, d, cells, inv_h) * read(xd, n)
             return dirichlet_scale(eta_c, n, d, cells, inv_h) * (w * read(bc.dirichlet, n) - read(xd, n))
-        f = scalar(0.0)
-        if gamma != scalar(0.0):  # augmented Lagrangian: ∂_d(γ η_n ∇·v), a bulk viscosity γ η_n (module doc)
+        if wp.static(augmented):  # augmented Lagrangian: ∂_d(γ η_n ∇·v), a bulk viscosity γ η_n (module doc)
             f = augmented_normal(xd, xa, xb, eta_c, bc, dir_a, dir_b, w, n, cells, inv_h, gamma)
         else:
             f = (normal_stress(xd, bc, eta_c, w, n, d, a, b, cells, inv_h)
@@ -556,6 +558,7 @@ for _dim in DIMS:
         for _d in range(_dim):
             momentum_kernel(_dim, _scalar, _d)
             momentum_kernel(_dim, _scalar, _d, True)
+            momentum_kernel(_dim, _scalar, _d, True, True)  # the multigrid's augmented velocity blocks
         continuity_kernel(_dim, _scalar)
         copy_wall_kernel(_dim, _scalar)
 for _scalar in SCALARS:

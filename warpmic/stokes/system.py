@@ -769,7 +769,7 @@ class StokesSystem:
         for d in range(dim):
             a, b = K.tangential_axes(dim, d)
             tape.launch(
-                K.momentum_kernel(dim, sc, d, homogeneous),
+                K.momentum_kernel(dim, sc, d, homogeneous, augmentation != 0.0),
                 dim=self.shapes[d],
                 inputs=[
                     xs[d], xs[a], xs[b] if b >= 0 else self.dummy, p, self.eta["centers"],
