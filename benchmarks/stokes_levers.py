@@ -54,8 +54,22 @@ face neighbours, or over its 12 edges), its spectrum and its FGMRES count with e
     nice -n 10 python benchmarks/stokes_levers.py --sizes 16 --means staircase,harmonic --spectrum --k 6 \
         --levers exact_lumped,exact_edge_max,exact_edge_mean,exact_face_mean --diagonals lumped,edge_max,edge_mean,face_mean
 
+Session 10 (the augmented Lagrangian, :func:`augmented_block`): ``--gammas`` with ``--al-identity`` (the exact identity
+S_γ − S = γ h_min S_γ S and κ(Ŝ_γ⁻¹ S_γ) for the shifted and the scaled Schur diagonal, dense: up to 12³),
+``--al-levers`` (:data:`AL_LEVERS`, :func:`al_row`: FGMRES on the original K with P_γ⁻¹ L; ``exact`` / ``redisc`` /
+``galerkin`` velocity solves on A_γ, dash-suffixed ``-star`` (vertex-star additive Schwarz, :func:`star_smoother`) and
+``-rt0`` (the Raviart-Thomas prolongation, :func:`rt0_transfer`, Galerkin, even sizes); ``_shift`` / ``_scale`` the
+Schur diagonal, ``_cg`` the velocity block alone) and ``--al-factor`` (the cycle's convergence factor on A_γ):
+
+    nice -n 10 python benchmarks/stokes_levers.py --sizes 8,12 --means staircase,sinkers8 --levers none --gammas 0,0.3,1,3,10 --al-identity
+    nice -n 10 python benchmarks/stokes_levers.py --sizes 16,24,32 --means staircase --levers none --gammas 0,0.3,1,3,10 \
+        --al-levers exact_shift,galerkin_shift,redisc_shift,galerkin_cg,redisc_cg
+    nice -n 10 python benchmarks/stokes_levers.py --sizes 16 --means staircase,sinkers8 --levers none --gammas 0,1,3,10 --al-factor redisc,galerkin
+    nice -n 10 python benchmarks/stokes_levers.py --sizes 32,64 --means sinkers8 --levers none --gammas 0,3 \
+        --al-levers galerkin-rt0_shift --max-iterations 60
+
 Results: ``benchmarks/results/stokes_levers_<device>_float64_<date><suffix>.{csv,json}`` (and
-``_spectrum.json``, ``_vcycle_modes.json``).
+``_spectrum.json``, ``_vcycle_modes.json``, ``_al.json``).
 """
 
 from __future__ import annotations
