@@ -134,3 +134,18 @@ def test_augmentation_refuses_what_it_does_not_support(case):
         system.set_fssa(wm.stokes.system.FSSA(dt=1.0), density=lambda x, y: np.where(y > 0.5, 0.0, 1.0))
     with pytest.raises(ValueError, match=r"augmentation=1\.0 does not support"):
         MultigridPreconditioner(system, augmentation=1.0, **options)
+
+
+def test_model_passes_augmentation_through_its_stokes_options():
+    """``wm.Model(stokes={"augmentation": γ})`` reaches the multigrid (contract 2: new options through the stokes
+    dict) and a step's flow matches the plain multigrid's to the solve tolerance (falling block, 24²)."""
+    from test_model import block_scene
+
+    plain = block_scene("cpu", cells=24, stokes={"method": "multigrid", "rtol": 1e-9})
+    augmented = block_scene("cpu", cells=24, stokes={"method": "multigrid", "rtol": 1e-9, "augmentation": 1.0})
+    plain.step()
+    augmented.step()
+    assert augmented._stokes_solver.preconditioner.augmentation == 1.0
+    assert plain._stokes_solver.preconditioner.augmentation == 0.0
+    for u, v in zip(augmented.velocity.fields, plain.velocity.fields):
+        assert np.abs(u.numpy() - v.numpy()).max() <= 1e-6 * np.abs(v.numpy()).max()
