@@ -54,8 +54,22 @@ face neighbours, or over its 12 edges), its spectrum and its FGMRES count with e
     nice -n 10 python benchmarks/stokes_levers.py --sizes 16 --means staircase,harmonic --spectrum --k 6 \
         --levers exact_lumped,exact_edge_max,exact_edge_mean,exact_face_mean --diagonals lumped,edge_max,edge_mean,face_mean
 
+Session 10 (the augmented Lagrangian, :func:`augmented_block`): ``--gammas`` with ``--al-identity`` (the exact identity
+S_γ − S = γ h_min S_γ S and κ(Ŝ_γ⁻¹ S_γ) for the shifted and the scaled Schur diagonal, dense: up to 12³),
+``--al-levers`` (:data:`AL_LEVERS`, :func:`al_row`: FGMRES on the original K with P_γ⁻¹ L; ``exact`` / ``redisc`` /
+``galerkin`` velocity solves on A_γ, dash-suffixed ``-star`` (vertex-star additive Schwarz, :func:`star_smoother`) and
+``-rt0`` (the Raviart-Thomas prolongation, :func:`rt0_transfer`, Galerkin, even sizes); ``_shift`` / ``_scale`` the
+Schur diagonal, ``_cg`` the velocity block alone) and ``--al-factor`` (the cycle's convergence factor on A_γ):
+
+    nice -n 10 python benchmarks/stokes_levers.py --sizes 8,12 --means staircase,sinkers8 --levers none --gammas 0,0.3,1,3,10 --al-identity
+    nice -n 10 python benchmarks/stokes_levers.py --sizes 16,24,32 --means staircase --levers none --gammas 0,0.3,1,3,10 \
+        --al-levers exact_shift,galerkin_shift,redisc_shift,galerkin_cg,redisc_cg
+    nice -n 10 python benchmarks/stokes_levers.py --sizes 16 --means staircase,sinkers8 --levers none --gammas 0,1,3,10 --al-factor redisc,galerkin
+    nice -n 10 python benchmarks/stokes_levers.py --sizes 32,64 --means sinkers8 --levers none --gammas 0,3 \
+        --al-levers galerkin-rt0_shift --max-iterations 60
+
 Results: ``benchmarks/results/stokes_levers_<device>_float64_<date><suffix>.{csv,json}`` (and
-``_spectrum.json``, ``_vcycle_modes.json``).
+``_spectrum.json``, ``_vcycle_modes.json``, ``_al.json``).
 """
 
 from __future__ import annotations
@@ -79,7 +93,7 @@ sys.path.insert(0, str(ROOT / "benchmarks"))
 import warpmic as wm  # noqa: E402
 from warpmic.stokes.assembly import assemble, velocity_block  # noqa: E402
 from warpmic.stokes.krylov import givens  # noqa: E402
-from warpmic.stokes.galerkin import transfer_matrix  # noqa: E402
+from warpmic.stokes.galerkin import kronecker_transfer, transfer_matrix  # noqa: E402
 from warpmic.stokes.multigrid import MultigridPreconditioner, rigid_body_modes, stiff_edge_sets, transfer  # noqa: E402
 from warpmic.stokes.system import StokesSystem  # noqa: E402
 from _common import metadata, write_json, write_table  # noqa: E402
@@ -275,38 +289,48 @@ class NumpyCycle:
     fine level's rigid-body deflation and stiff-edge blocks around the cycle, and the inner CG of the
     production rule (4 steps with two bodies or more)."""
 
-    def __init__(self, problem: Problem, coarse: str) -> None:
+    def __init__(self, problem: Problem, coarse: str, *, gamma: float = 0.0, inner: int | None = None,
+                 smoother: str = "jacobi", transfer: str = "multilinear") -> None:
         mg = problem.preconditioner()
         self.problem, self.coarse, self.mg = problem, coarse, mg
         levels = mg.levels
-        self.P = [transfer_matrix(f, c) for f, c in zip(levels[:-1], levels[1:])]
+        if transfer == "rt0" and coarse != "galerkin":
+            raise ValueError("the rt0 prolongation is built for Galerkin coarse levels")
+        self.P = [transfer_matrix(f, c) if transfer == "multilinear" else rt0_transfer(f.system, c.system)
+                  for f, c in zip(levels[:-1], levels[1:])]
         self.scale = [float(np.prod([a / b for a, b in zip(f.system.grid.spacing, c.system.grid.spacing)]))
                       for f, c in zip(levels[:-1], levels[1:])]
         t0 = time.perf_counter()
-        A = [problem.A.tocsr()]
+        # session 10: the augmented-Lagrangian velocity block A_γ = A + γ h_min G D (:func:`augmented_block`)
+        A = [(problem.A if gamma == 0.0 else augmented_block(problem.K, problem.nv, problem.system, gamma)).tocsr()]
         for index, (P, scale) in enumerate(zip(self.P, self.scale)):
             if coarse == "galerkin" or (coarse == "galerkin1" and index == 0):
                 Ac = (scale * (P.T @ A[-1] @ P)).tocsr()
                 diag = Ac.diagonal()
                 empty = diag == 0.0  # the coarse Dirichlet rows (no column of P): any positive diagonal
                 Ac = (Ac + sp.diags(np.where(empty, float(np.median(diag[~empty])), 0.0))).tocsr()
-            else:
+            elif gamma == 0.0:
                 Ac = velocity_block(levels[index + 1].system).tocsr()
+            else:  # rediscretised with the same γ: the coarse system's own A + γ h G D
+                coarse_system = levels[index + 1].system
+                Ac = augmented_block(assemble(coarse_system), coarse_system.velocity_size, coarse_system, gamma).tocsr()
             Ac.eliminate_zeros()
             A.append(Ac)
         self.A = A
         self.setup_seconds = time.perf_counter() - t0
         self.nnz_per_row = [a.nnz / a.shape[0] for a in A]
-        self.inv_diag = [1.0 / a.diagonal() for a in A]
+        # session 10: "star": additive Schwarz over vertex stars in place of the diagonal (:func:`star_smoother`)
+        self.inv_diag = [1.0 / a.diagonal() if smoother == "jacobi" else star_smoother(a, level.system)
+                         for a, level in zip(A[:-1], levels[:-1])] + [1.0 / A[-1].diagonal()]
         self.lam = []
         rng = np.random.default_rng(1)
         for index, (a, dinv) in enumerate(zip(A, self.inv_diag)):
-            if coarse == "rediscretised":  # the library's own bounds: the same cycle
+            if coarse == "rediscretised" and gamma == 0.0 and smoother == "jacobi":  # the library's own bounds
                 self.lam.append((levels[index].lam_min, levels[index].lam_max))
                 continue
             v = rng.standard_normal(a.shape[0])
             for _ in range(mg.eigen_iterations):
-                w = dinv * (a @ v)
+                w = _scaled(dinv, a @ v)
                 lam = np.linalg.norm(w) / np.linalg.norm(v)
                 v = w / np.linalg.norm(w)
             lo, hi = mg.chebyshev_interval
@@ -330,6 +354,8 @@ class NumpyCycle:
                 inv.append((idx, np.linalg.inv(A[0][idx][:, idx].toarray())))
             self.edge_inv = inv
         self.inner = 4 if self.Z is not None and self.Z.shape[0] // 6 >= 2 else 1
+        if inner is not None:
+            self.inner = inner
 
     def smooth(self, index: int, x: np.ndarray, b: np.ndarray, steps: int, zero_start: bool) -> np.ndarray:
         a, dinv = self.A[index], self.inv_diag[index]
@@ -338,12 +364,12 @@ class NumpyCycle:
         sigma = theta / delta
         rho = 1.0 / sigma
         r = b.copy() if zero_start else b - a @ x
-        d = dinv * r / theta
+        d = _scaled(dinv, r) / theta
         for _ in range(steps):
             rho_new = 1.0 / (2.0 * sigma - rho)
             r = r - a @ d
             x = x + d
-            d = rho_new * rho * d + 2.0 * rho_new / delta * dinv * r
+            d = rho_new * rho * d + 2.0 * rho_new / delta * _scaled(dinv, r)
             rho = rho_new
         return x
 
@@ -391,6 +417,58 @@ class NumpyCycle:
             rz, rz_old = r @ z, rz
             p = z + (rz / rz_old) * p
         return x
+
+
+def _scaled(smoother, r: np.ndarray) -> np.ndarray:
+    """The smoother's preconditioner on r: a diagonal inverse (array) or an additive-Schwarz matrix."""
+    return smoother * r if isinstance(smoother, np.ndarray) else smoother @ r
+
+
+def star_patches(system: StokesSystem) -> np.ndarray:
+    """The vertex stars of the staggered velocity (session 10): for each grid vertex, the (up to 4 in 2D, 12 in 3D)
+    velocity nodes on the faces that contain it, as flat velocity indices (−1 padded). A star holds the discrete
+    curl of the vertex's edge functions (the 4 faces around each edge at the vertex), so additive Schwarz over
+    stars resolves the divergence-free near-kernel of A + γ G diag(η) Gᵀ (Schöberl 1999; Farrell et al. 2019)."""
+    grid, dim = system.grid, system.dim
+    cells = np.array(grid.cells)
+    vertices = np.stack(np.meshgrid(*[np.arange(c + 1) for c in cells], indexing="ij"), -1).reshape(-1, dim)
+    columns = []
+    for d in range(dim):
+        shape = np.array(system.shapes[d])
+        others = [j for j in range(dim) if j != d]
+        for offsets in np.ndindex(*(2,) * (dim - 1)):
+            m = vertices.copy()
+            for j, o in zip(others, offsets):
+                m[:, j] -= o
+            ok = np.all((m >= 0) & (m < shape), axis=1)
+            flat = system.offsets[d] + np.ravel_multi_index(tuple(np.clip(m, 0, shape - 1).T), tuple(shape))
+            columns.append(np.where(ok, flat, -1))
+    return np.stack(columns, -1)
+
+
+def star_smoother(A: sp.csr_matrix, system: StokesSystem) -> sp.csr_matrix:
+    """B = Σ_v R_vᵀ A_v⁻¹ R_v over the vertex stars (:func:`star_patches`), A_v the star's block of A."""
+    patches = star_patches(system)
+    A = A.tocsr()
+    size = patches.shape[1]
+    used = patches >= 0
+    safe = np.where(used, patches, 0)
+    # A_v[k, l] = A[patch[k], patch[l]]: the rows of every patch stacked, read at the patch's columns
+    rows = A[safe.ravel()].tocoo()
+    patch = rows.row // size
+    blocks = np.zeros((patches.shape[0], size, size))
+    for l in range(size):
+        hit = rows.col == safe[patch, l]
+        blocks[patch[hit], rows.row[hit] % size, l] += rows.data[hit]
+    mask = used[:, :, None] & used[:, None, :]
+    eye = np.broadcast_to(np.eye(size), blocks.shape)
+    blocks = np.where(mask, blocks, eye)
+    inverse = np.where(mask, np.linalg.inv(blocks), 0.0)
+    rows = np.broadcast_to(safe[:, :, None], blocks.shape)
+    cols = np.broadcast_to(safe[:, None, :], blocks.shape)
+    B = sp.coo_matrix((inverse[mask], (rows[mask], cols[mask])), shape=A.shape).tocsr()
+    B.sum_duplicates()
+    return B
 
 
 def cg(A, precondition, f: np.ndarray, *, rtol: float, max_iterations: int = 400) -> tuple[np.ndarray, int]:
@@ -461,6 +539,138 @@ def lever_row(problem: Problem, lever: str, rtol: float) -> dict:
     inner = float(np.mean(problem.cg_iterations)) if problem.cg_iterations else float("nan")
     return dict(iterations=iterations, residual=residual, seconds=time.perf_counter() - t0, a_solves=problem.a_solves,
                 a_solve_cg=inner)
+
+
+# ------------------------------------------------------------------ session 10: augmented Lagrangian
+def augmented_block(K: sp.csr_matrix, nv: int, system: StokesSystem, gamma: float) -> sp.csr_matrix:
+    """A_γ = A + γ h_min G D = A + γ G diag(η_n) Gᵀ, the augmented-Lagrangian velocity block of the library
+    (:func:`warpmic.stokes.assembly.velocity_block` with ``augmentation``; K = [[A, G], [D, 0]])."""
+    return velocity_block(system, K, augmentation=gamma)
+
+
+AL_LEVERS = ("exact_shift", "exact_scale", "galerkin_shift", "galerkin_scale", "redisc_shift", "redisc_scale", "galerkin_cg",
+             "redisc_cg", "redisc-star_shift", "galerkin-star_shift", "redisc-star_cg", "galerkin-star_cg", "galerkin-rt0_shift",
+             "galerkin-star-rt0_shift", "galerkin-star-rt0_cg", "galerkin-rt0_cg")
+
+
+def al_identity(problem: Problem, gamma: float) -> dict:
+    """The exact identity of the augmented Schur complement, dense, small grids:
+
+        S_γ = −D A_γ⁻¹ G = S (I − γ h_min S)⁻¹,  i.e.  S_γ − S = γ h_min S_γ S  (and S_γ⁻¹ = S⁻¹ − γ h_min on the
+        complement of the constants), S = −D A⁻¹ G;
+
+    returns the relative residual of that identity, and the eigenvalue range of Ŝ_γ⁻¹ S_γ for both augmented
+    diagonals (shift: Ŝ⁻¹ − γ h_min; scale: (1 + γ) Ŝ⁻¹)."""
+    problem.preconditioner()
+    nv, h = problem.nv, 1.0 / float(problem.system.inv_hmin)
+    Ag = augmented_block(problem.K, nv, problem.system, gamma).tocsc()
+    G = problem.G.toarray()
+    lu, lug = spla.splu(problem.A), spla.splu(Ag)
+    S = -(problem.D @ lu.solve(G))
+    Sg = -(problem.D @ lug.solve(G))
+    identity = float(np.abs(Sg - S - gamma * h * Sg @ S).max() / np.abs(S).max())
+    row = dict(n=problem.n, mean=problem.mean, gamma=gamma, identity_error=identity)
+    for name, diag in (("shift", problem.lumped - gamma * h), ("scale", (1.0 + gamma) * problem.lumped)):
+        mu = np.sort(np.real(np.linalg.eigvals(diag[:, None] * Sg)))
+        mu = mu[np.abs(mu) > 1e-8 * np.abs(mu).max()]  # the constant pressure (S_γ's null space)
+        row.update({f"{name}_min": float(mu.min()), f"{name}_max": float(mu.max()), f"{name}_condition": float(mu.max() / mu.min())})
+    return row
+
+
+def al_row(problem: Problem, lever: str, gamma: float, rtol: float) -> dict:
+    """FGMRES on the ORIGINAL K (its true residual) with the right preconditioner P_γ⁻¹ L, L = [[I, γ h_min G], [0, I]]
+    (K P_γ⁻¹ L = L⁻¹ (K_γ P_γ⁻¹) L: the augmented system's spectrum), P_γ = [[Â_γ, G], [0, Ŝ_γ]]:
+    ``exact``: Â_γ⁻¹ by LU (or CG with the Galerkin cycle to 1e-10 above ``lu_max``), ``galerkin`` / ``redisc``: the
+    numpy V-cycle on A_γ (:class:`NumpyCycle`); Ŝ_γ⁻¹ ``shift`` Ŝ⁻¹ − γ h_min (the exact identity's shift) or
+    ``scale`` (1 + γ) Ŝ⁻¹. ``<coarse>_cg``: CG on A_γ v = b_u with that cycle (the cycle's quality on A_γ)."""
+    t0 = time.perf_counter()
+    problem.preconditioner()
+    nv, h = problem.nv, 1.0 / float(problem.system.inv_hmin)
+    kind, pressure_kind = lever.split("_")
+    extra = {}
+    Ag = augmented_block(problem.K, nv, problem.system, gamma)
+    if kind == "exact":
+        if problem.n <= problem.lu_max:
+            lu = spla.splu(Ag.tocsc(), permc_spec="MMD_AT_PLUS_A", options=dict(SymmetricMode=True))
+            velocity = lu.solve
+        else:
+            cycle = NumpyCycle(problem, "galerkin", gamma=gamma)
+            counts = []
+
+            def velocity(r):
+                x, k = cg(cycle.A[0], cycle.velocity, r, rtol=problem.cg_rtol)
+                counts.append(k)
+                return x
+            extra["a_solve_cg"] = counts
+    else:
+        cycle = _al_cycle(problem, kind, gamma)
+        extra = dict(setup_seconds=cycle.setup_seconds, nnz_per_row=",".join(f"{v:.0f}" for v in cycle.nnz_per_row),
+                     levels=len(cycle.A), inner=cycle.inner)
+        velocity = cycle.velocity
+        if pressure_kind == "cg":
+            _, k = cg(cycle.A[0], velocity, problem.b[:nv], rtol=rtol)
+            return dict(iterations=k, residual=float("nan"), seconds=time.perf_counter() - t0, **extra)
+    diag = problem.lumped - gamma * h if pressure_kind == "shift" else (1.0 + gamma) * problem.lumped
+
+    def apply(r):
+        p = diag * r[nv:]
+        v = velocity(r[:nv] - problem.G @ (p - gamma * h * r[nv:]))  # r_u + γ h G r_p − G p
+        return np.concatenate([v, p])
+
+    x, iterations, history = fgmres(lambda v: problem.K @ v, apply, problem.b, rtol=rtol, max_iterations=problem.max_iterations)
+    residual = float(np.linalg.norm(problem.b - problem.K @ x) / np.linalg.norm(problem.b))
+    to_1e6 = next((k for k, value in enumerate(history) if value <= 1e-6), None)
+    if "a_solve_cg" in extra:
+        extra["a_solve_cg"] = float(np.mean(extra["a_solve_cg"])) if extra["a_solve_cg"] else float("nan")
+    return dict(iterations=iterations, to_1e6=to_1e6, residual=residual, seconds=time.perf_counter() - t0, **extra)
+
+
+def _al_cycle(problem: Problem, kind: str, gamma: float, **options) -> NumpyCycle:
+    """The numpy cycle of an AL lever's kind: ``redisc`` / ``galerkin``, then (dash-separated) ``star``: the
+    vertex-star additive-Schwarz smoother (:func:`star_smoother`) in place of the diagonal, ``rt0``: the
+    divergence-preserving prolongation (:func:`rt0_transfer`; Galerkin, even sizes)."""
+    tokens = kind.replace("star", "-star").replace("--", "-").split("-")
+    return NumpyCycle(problem, COARSE[tokens[0]], gamma=gamma, smoother="star" if "star" in tokens else "jacobi",
+                      transfer="rt0" if "rt0" in tokens else "multilinear", **options)
+
+
+def rt0_transfer(fine: StokesSystem, coarse: StokesSystem) -> sp.csr_matrix:
+    """The lowest-order Raviart-Thomas prolongation of the staggered velocity (session 10): v_d linear along d
+    (a fine face on a coarse face takes its value, one between two takes their mean) and constant across d
+    within the coarse cell, so a coarse field's fine divergence is its coarse divergence on each fine cell and
+    divergence-free fields stay divergence-free (the grad-div term's kernel is preserved). Nested (even) cell
+    counts only; Dirichlet rows and columns (the walls normal to d) dropped, as :func:`transfer_matrix` does."""
+    blocks = []
+    for d in range(fine.dim):
+        factors = []
+        for k in range(fine.dim):
+            nf, nc = fine.grid.cells[k], coarse.grid.cells[k]
+            if nf != 2 * nc:
+                raise ValueError(f"rt0_transfer needs nested levels (even cell counts), got {nf} → {nc}")
+            if k == d:  # faces 0..nf: even ones on a coarse face, odd ones midway
+                i = np.arange(nf + 1)
+                rows = np.concatenate([i, i[1::2]])
+                cols = np.concatenate([np.where(i % 2 == 0, i // 2, (i - 1) // 2), (i[1::2] + 1) // 2])
+                vals = np.concatenate([np.where(i % 2 == 0, 1.0, 0.5), np.full(i[1::2].size, 0.5)])
+                M = sp.coo_matrix((vals, (rows, cols)), shape=(nf + 1, nc + 1)).tocsr()
+                keep_f, keep_c = np.ones(nf + 1), np.ones(nc + 1)
+                keep_f[[0, -1]] = keep_c[[0, -1]] = 0.0
+                M = sp.diags(keep_f) @ M @ sp.diags(keep_c)
+            else:  # cell-centred along k: the coarse cell's value
+                M = sp.coo_matrix((np.ones(nf), (np.arange(nf), np.arange(nf) // 2)), shape=(nf, nc)).tocsr()
+            factors.append(M)
+        blocks.append(factors)
+    return kronecker_transfer(blocks)
+
+
+def al_cycle_factor(problem: Problem, coarse: str, gamma: float, *, k: int = 3) -> dict:
+    """The largest |eigenvalues| of the error propagator I − M⁻¹A_γ of one deflated, edge-block V-cycle on A_γ (no inner
+    CG; ARPACK): the cycle's convergence factor on the augmented block."""
+    cycle = _al_cycle(problem, coarse, gamma, inner=1)
+    A0 = cycle.A[0]
+    op = spla.LinearOperator(A0.shape, matvec=lambda x: x - cycle.velocity(A0 @ x), dtype=np.float64)
+    values = spla.eigs(op, k=k, which="LM", tol=1e-3, return_eigenvectors=False)
+    return dict(n=problem.n, mean=problem.mean, coarse=coarse, gamma=gamma, factor=[float(v) for v in np.sort(np.abs(values))[::-1]])
 
 
 # the cell viscosity in the lumped Schur diagonal (:func:`cell_viscosity`): the production's own cell value, or the
@@ -615,13 +825,17 @@ def main() -> None:
     parser.add_argument("--diagonals", default="lumped", help=f"with --spectrum: the lumped-diagonal variants, of {DIAGONALS}")
     parser.add_argument("--dense-max", type=int, default=4096)
     parser.add_argument("--suffix", default="")
+    parser.add_argument("--gammas", default="", help="session 10: augmentation factors γ for --al-levers / --al-identity / --al-factor")
+    parser.add_argument("--al-levers", default="", help=f"session 10: augmented-Lagrangian levers, of {AL_LEVERS}")
+    parser.add_argument("--al-identity", action="store_true", help="session 10: check S_γ − S = γ h S_γ S (dense; small grids)")
+    parser.add_argument("--al-factor", default="", help="session 10: 'galerkin' and/or 'redisc': the V-cycle's factor on A_γ")
     parser.add_argument("--vcycle-modes", default="", help="'off', 'on' or 'off,on': the V-cycle's slowest error "
                         "modes without / with the stiff-edge blocks (--k of them)")
     args = parser.parse_args()
     wp.init()
     device = wp.get_device(args.device)
     levers = [] if args.levers == "none" else args.levers.split(",")
-    rows, spectra, modes = [], [], []
+    rows, spectra, modes, identities, factors = [], [], [], [], []
     for mean in args.means.split(","):
         for n in (int(v) for v in args.sizes.split(",")):
             problem = Problem(n, mean, device)
@@ -635,6 +849,21 @@ def main() -> None:
                     row.update(factor_seconds=problem.factor_seconds, factor_nnz=problem.factor_nnz)
                 rows.append(row)
                 print({k: (f"{v:.3g}" if isinstance(v, float) else v) for k, v in row.items()}, flush=True)
+            gammas = [float(g) for g in args.gammas.split(",") if g]
+            for gamma in gammas if args.al_identity else ():
+                row = al_identity(problem, gamma)
+                identities.append(row)
+                print({k: (f"{v:.4g}" if isinstance(v, float) else v) for k, v in row.items()}, flush=True)
+            for coarse in (v for v in args.al_factor.split(",") if v):
+                for gamma in gammas:
+                    row = al_cycle_factor(problem, coarse, gamma)
+                    factors.append(row)
+                    print(row, flush=True)
+            for lever in (v for v in args.al_levers.split(",") if v):
+                for gamma in gammas:
+                    row = dict(n=n, mean=mean, lever="al_" + lever, gamma=gamma, **al_row(problem, lever, gamma, args.rtol))
+                    rows.append(row)
+                    print({k: (f"{v:.3g}" if isinstance(v, float) else v) for k, v in row.items()}, flush=True)
             for blocks in (v for v in args.vcycle_modes.split(",") if v):
                 row = vcycle_modes(problem, k=args.k, edge_blocks=blocks == "on")
                 modes.append(row)
@@ -659,6 +888,8 @@ def main() -> None:
         write_json(str(RESULTS / f"{stem}_spectrum.json"), dict(meta=meta, spectra=spectra))
     if modes:
         write_json(str(RESULTS / f"{stem}_vcycle_modes.json"), dict(meta=meta, vcycle_modes=modes))
+    if identities or factors:
+        write_json(str(RESULTS / f"{stem}_al.json"), dict(meta=meta, identities=identities, cycle_factors=factors))
 
 
 if __name__ == "__main__":

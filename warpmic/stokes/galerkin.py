@@ -27,7 +27,7 @@ from .._kernels import galerkin_kernels as GK
 from .._kernels.lattice import types
 from . import _tape as tape
 
-__all__ = ["SparseMatrix", "GalerkinHierarchy", "transfer_matrix"]
+__all__ = ["SparseMatrix", "GalerkinHierarchy", "transfer_matrix", "kronecker_transfer"]
 
 _COMPONENTS = ("vx", "vy", "vz")
 _INDEX_LIMIT = 2**31 - 1  # entries of one array the int32 kernel indices reach
@@ -123,7 +123,7 @@ def probe(level, matrix: SparseMatrix, colours: wp.array, e: wp.array, y: wp.arr
     n = system.velocity_size
     for c in range(dim * 3**dim):
         wp.launch(kernels.probe_vector, dim=n, inputs=[colours, c, e], device=dev)
-        level.system._launch(e, 0.0, -1.0, None, 0.0, y, velocity_only=True)  # y = A e (the V-cycle's apply_A)
+        level.apply_A(e, y)  # y = A e (augmented where the level is: ``augmentation``)
         wp.launch(kernels.probe_scatter, dim=(matrix.width, n), inputs=[colours, matrix.columns, y, c, matrix.values],
                   device=dev)
 
@@ -241,8 +241,17 @@ def transfer_matrix(fine, coarse) -> sp.csr_matrix:
                     keep_f[-1] = keep_c[-1] = 0.0
                 M = sp.diags(keep_f) @ M @ sp.diags(keep_c)
             factors.append(M)
-        block = factors[0]
-        for M in factors[1:]:
+        blocks.append(factors)
+    return kronecker_transfer(blocks)
+
+
+def kronecker_transfer(factors: list[list[sp.csr_matrix]]) -> sp.csr_matrix:
+    """The block-diagonal transfer over the velocity components whose component d is the Kronecker product of its
+    1D factors along each axis (``factors[d][k]``: fine × coarse along axis k)."""
+    blocks = []
+    for per_axis in factors:
+        block = per_axis[0]
+        for M in per_axis[1:]:
             block = sp.kron(block, M)
         blocks.append(block)
     P = sp.block_diag(blocks).tocsr()

@@ -83,6 +83,29 @@ doubling; a coarse matrix holds 115-170 entries a row (3D), so each cycle costs 
 rediscretised one on the CPU (64³: 185 s against 111 s) and the option is not the default
 (benchmarks/results/README.md, "Session 9, Stokes").
 
+Augmented Lagrangian (option ``augmentation`` γ ≥ 0, session 10; default 0: the preconditioner above, launch for
+launch): every level's velocity block becomes A_γ = A + γ G diag(η_n) Gᵀ (the grad-div term of a bulk viscosity
+γ η_n at the cell centres, in the momentum kernels: :mod:`warpmic._kernels.stokes_kernels`), with its own diagonal
+and Chebyshev bounds (rediscretised levels from their coarse η_n; Galerkin levels by probing the augmented fine
+operator; the coarsest inverse, deflation and stiff-edge blocks of A_γ). The outer FGMRES still runs on the original
+K, so it stops on, and reports, the original system's true residual: with L = [[I, γ h_min G], [0, I]] the
+augmented system is L K (the scaled continuity rows are D = diag(η_n / h_min) Gᵀ, so γ h_min G D = γ G diag(η_n) Gᵀ),
+and the preconditioner is P_γ⁻¹ L, P_γ = [[Â_γ, G], [0, Ŝ_γ]]: K P_γ⁻¹ L = L⁻¹ (L K P_γ⁻¹) L has the augmented
+system's spectrum, and applying it costs one more cell vector operation (v = Â_γ⁻¹ (r_u − G (p̂ − γ h_min r_p))).
+The Schur diagonal is shifted, Ŝ_γ⁻¹ = Ŝ⁻¹ − γ h_min, from the exact identity S_γ⁻¹ = S⁻¹ − γ h_min (off the
+constants; S_γ = S (I − γ h_min S)⁻¹ by Woodbury), which squeezes the preconditioned Schur spectrum toward 1
+(staircase sphere 12³, dense: κ(Ŝ_γ⁻¹ S_γ) 2.57 / 1.89 / 1.48 / 1.19 at γ = 0 / 1 / 3 / 10; the (1 + γ) Ŝ⁻¹
+scaling instead gives 2.34 / 2.20 / 2.67).
+Measured (CPU, float64, rtol 1e-8; benchmarks/results/README.md, "Session 10, Stokes"): with exact velocity solves
+the outer counts drop (sphere 32³ 14 → 10 at γ = 3, 8 sinkers 16³ 21 → 11 at γ = 10), but the Chebyshev-Jacobi
+V-cycle contracts A_γ worse as γ grows (grad-div near-kernel; 16³ sphere factor 0.81 / 0.83 / 0.87 / 0.93 at γ =
+0 / 1 / 3 / 10), so the library's counts move little: 3D 8 sinkers at 1e6 16³ 30 → 26 (γ = 3), 32³ 24 → 21
+(γ = 1), 64³ 28 → 27 (γ = 1), the staircase sphere 32³ / 48³ 23 / 24 unchanged, each application ~20-30 % dearer.
+Not the default. Closed boxes only: a free surface, compressibility, FSSA, ``fused=True`` and the BFBT ``schur``
+options raise. The numpy harness (``benchmarks/stokes_levers.py``) names the next lever: Galerkin coarse levels built
+with the divergence-preserving lowest-order Raviart-Thomas prolongation instead of the multilinear one (coarse rows of
+~20 entries): 8 sinkers 22 / 22 / 24 iterations at 16³ / 32³ / 64³ (16 at 32³ with γ = 3) against 30 / 24 / 28.
+
 Schur options (``schur``, session 7): ``"lumped"`` (default) is the diagonal above; ``"wbfbt"`` and
 ``"lsc"`` are the BFBT approximation (Elman et al. 2006; Rudi, Stadler & Ghattas 2017)
 
@@ -263,6 +286,19 @@ class _Level:
         self.dense = None
         self.fused = False  # residuals b − A x by the fused sweep (MultigridPreconditioner's ``fused``)
         self.matrix = None  # a Galerkin level's operator (.galerkin.SparseMatrix), applied instead of the stencil
+        self.augmentation = 0.0  # γ of this level's augmented velocity block A + γ G diag(η_n) Gᵀ (``augmentation``)
+
+    def augment(self, gamma: float) -> None:
+        """Make this level's velocity block the augmented one (γ > 0), with its own diagonal (the system's
+        cached one stays the plain block's: the rounding floor and the lumped Schur read it)."""
+        self.augmentation = float(gamma)
+        if gamma != 0.0:
+            self.inv_diag = wp.zeros_like(self.inv_diag)
+            self.fill_diagonal()
+
+    def fill_diagonal(self) -> None:
+        """inv_diag = 1 / diagonal of this level's velocity block (a stencil level's, augmented or not)."""
+        self.system._fill_inv_diag(self.inv_diag, augmentation=self.augmentation)
 
     def apply_A(self, x: wp.array, out: wp.array, *, alpha: float = 1.0, y: wp.array | None = None, beta: float = 0.0) -> None:
         """out = α A x + β y (A = velocity block)."""
@@ -272,7 +308,7 @@ class _Level:
         if self.fused and alpha == -1.0 and beta == 1.0 and y is not None:
             fused_sweeps.residual(self.system, x, y, out)
             return
-        self.system._launch(x, 0.0, -alpha, y, beta, out, velocity_only=True)
+        self.system._launch(x, 0.0, -alpha, y, beta, out, velocity_only=True, augmentation=self.augmentation)
 
 
 def transfer(fine: _Level, coarse: _Level, *, restrict: bool, source: wp.array | None = None,
@@ -507,13 +543,35 @@ def stiff_edge_sets(system: StokesSystem, *, contrast: float = 100.0, max_size: 
     return out
 
 
+def _check_augmentation(gamma, system: StokesSystem, *, fused: bool, schur: str) -> float:
+    """``augmentation`` checked (a finite γ ≥ 0) against what the augmented preconditioner supports."""
+    try:
+        value = float(gamma)
+    except (TypeError, ValueError):
+        raise ValueError(f"augmentation must be a finite number ≥ 0, got {gamma!r}") from None
+    if not (math.isfinite(value) and value >= 0.0):
+        raise ValueError(f"augmentation must be a finite number ≥ 0, got {gamma!r}")
+    if value == 0.0:
+        return 0.0
+    why = ("a free surface (its continuity rows read the surface velocity)" if system.open_axis >= 0 else
+           "compressibility (a pressure term in the continuity rows)" if system.compressible else
+           "FSSA (its Schur mode is the plain block's)" if system.fssa_enabled else
+           "fused=True (the fused sweeps are the plain stencil's)" if fused else
+           f"schur={schur!r} (the augmented Schur diagonal is the lumped one's)" if schur != "lumped" else None)
+    if why is not None:
+        raise ValueError(f"augmentation={value!r} does not support {why}; use augmentation=0")
+    return value
+
+
 class MultigridPreconditioner:
     """V-cycle on the velocity block plus the Schur-complement pressure scaling (module doc).
 
     ``reuse_tolerance``: the relative viscosity change up to which ``refresh(reuse=True)`` keeps the
     coarsest inverse and the deflation (:meth:`refresh`). ``coarse``: the coarse velocity operators,
     ``"rediscretised"`` (default: each level's stencil with the coarsened viscosities) or
-    ``"galerkin"`` (R A P of the level above, :mod:`.galerkin`; module doc)."""
+    ``"galerkin"`` (R A P of the level above, :mod:`.galerkin`; module doc). ``augmentation``: γ ≥ 0 of the
+    augmented-Lagrangian velocity blocks A + γ G diag(η_n) Gᵀ and the shifted Schur diagonal Ŝ⁻¹ − γ h_min
+    (module doc; 0, the default: the plain preconditioner)."""
 
     schur = "lumped"  # class defaults, for subclasses that build their levels without this __init__
     schur_cycles = 4  # (the distributed preconditioner of warpmic.parallel)
@@ -525,6 +583,7 @@ class MultigridPreconditioner:
     _edge_eta = None  # the viscosities of the last stiff-edge set-up (``reuse``)
     edge_setups = 0  # stiff-edge set-ups that found blocks (graphs holding none survive a refresh)
     coarse = "rediscretised"
+    augmentation = 0.0  # the augmented-Lagrangian γ (module doc; the distributed preconditioner keeps 0)
     _inverted_fssa = None  # the coarsest level's FSSA term when its inverse was computed (fssa_schur.coarse_term)
     _galerkin = None  # the Galerkin coarse matrices (.galerkin.GalerkinHierarchy) with coarse="galerkin"
 
@@ -534,7 +593,9 @@ class MultigridPreconditioner:
                  inner_iterations: int | None = None, smoothing_growth: int = 1, deflate: bool | str = "auto",
                  use_cuda_graph: bool = True, precision: str = "working", fused: bool = False,
                  reuse_tolerance: float = 0.1, schur: str = "lumped", schur_cycles: int = 4,
-                 schur_fssa: bool | str = True, edge_blocks: bool = True, coarse: str = "rediscretised") -> None:
+                 schur_fssa: bool | str = True, edge_blocks: bool = True, coarse: str = "rediscretised",
+                 augmentation: float = 0.0) -> None:
+        self.augmentation = _check_augmentation(augmentation, system, fused=fused, schur=schur)
         if coarse not in COARSE:
             raise ValueError(f"coarse must be one of {COARSE}, got {coarse!r}")
         self.coarse = coarse
@@ -573,7 +634,8 @@ class MultigridPreconditioner:
                 self._system32, smoothing_steps=smoothing_steps, coarsest_size=coarsest_size, max_levels=max_levels,
                 eigen_iterations=eigen_iterations, viscosity_mean=viscosity_mean, cycle=cycle,
                 chebyshev_interval=chebyshev_interval, inner_iterations=1, smoothing_growth=smoothing_growth,
-                deflate=False, use_cuda_graph=False, fused=fused, schur_fssa=False, edge_blocks=False, coarse=coarse)
+                deflate=False, use_cuda_graph=False, fused=fused, schur_fssa=False, edge_blocks=False, coarse=coarse,
+                augmentation=augmentation)
             max_levels = 1
         self.system = system
         self.reuse_tolerance = float(reuse_tolerance)
@@ -616,6 +678,8 @@ class MultigridPreconditioner:
         self.fused = bool(fused)  # fused sweeps (:mod:`.fused`): same values, fewer bytes per sweep
         for level in self.levels:
             level.fused = self.fused
+            if self.augmentation != 0.0:  # every level's velocity block augmented with the same γ (module doc)
+                level.augment(self.augmentation)
         self._galerkin = None
         if self.coarse == "galerkin" and len(self.levels) > 1:
             from .galerkin import GalerkinHierarchy
@@ -696,6 +760,9 @@ class MultigridPreconditioner:
         coefficients alone, so a restarted run repeats an uninterrupted one bit for bit.
         """
         system, grid = self.system, self.system.grid
+        if self.augmentation != 0.0:
+            _check_augmentation(self.augmentation, system, fused=self.fused, schur=self.schur)  # FSSA / β set since
+            self.levels[0].fill_diagonal()  # the fine level's own augmented diagonal (the system's is refilled by update)
         if self._cycle32 is not None:
             self._cast_viscosity()
             self._cycle32.refresh(reuse=reuse)
@@ -703,7 +770,7 @@ class MultigridPreconditioner:
             coarsen_viscosity(fine.system, coarse.system, mean=self.viscosity_mean)
             coarsen_fssa(fine.system, coarse.system)
             if coarse.matrix is None:  # a Galerkin level's diagonal comes from its matrix (below)
-                coarse.system._fill_inv_diag(coarse.inv_diag)
+                coarse.fill_diagonal()
         if self._galerkin is not None:  # R A P on every coarse level, from the fine operator as it is now
             self._galerkin.update()
             for level in self.levels[1:]:
@@ -714,7 +781,8 @@ class MultigridPreconditioner:
             term = fssa_schur.coarse_term(coarsest.system)  # its FSSA term (issue 13): kept within reuse_tolerance too
             if (coarsest.dense is None or self._stale(self._inverted_eta, eta, reuse)
                     or fssa_schur.coarse_term_moved(self._inverted_fssa, term, self.reuse_tolerance, reuse)):
-                block = velocity_block(coarsest.system) if coarsest.matrix is None else coarsest.matrix.scipy()
+                block = (velocity_block(coarsest.system, augmentation=coarsest.augmentation) if coarsest.matrix is None
+                         else coarsest.matrix.scipy())
                 A_inv = dense_inverse(block.toarray()).astype(grid.dtype)
                 if coarsest.dense is None:
                     coarsest.dense = wp.array(A_inv, dtype=grid.scalar, device=grid.device)
@@ -775,6 +843,9 @@ class MultigridPreconditioner:
         wp.launch(MK.schur_kernel(dim, grid.scalar), dim=system.shapes[dim], device=grid.device,
                   inputs=[dv[0], dv[1], dv[2] if dim == 3 else system.dummy, system.eta["centers"], system.cells_v,
                           system.inv_h_v, system.inv_hmin, self.schur_inv, system.open_axis, system.compressibility])
+        if self.augmentation != 0.0:  # Ŝ_γ⁻¹ = Ŝ⁻¹ − γ h_min, from the exact S_γ⁻¹ = S⁻¹ − γ h_min (module doc)
+            wp.launch(MK.add_constant_kernel(grid.scalar), dim=self.schur_inv.size, device=grid.device,
+                      inputs=[self.schur_inv.flatten(), grid.scalar(-self.augmentation / float(system.inv_hmin))])
 
     def _bfbt_setup(self) -> None:
         """w-BFBT weights s = 1/w at the velocity nodes from the velocity diagonal (:data:`SCHUR`), the
@@ -1087,7 +1158,10 @@ class MultigridPreconditioner:
             if self._fssa_mode is not None:  # FSSA: c = zᵀ r_p, added below (.fssa_schur)
                 self._fssa_mode.measure(p_in)
         # b = r_u − G p̂: the momentum rows of F_0 at zero velocity are −G p̂
-        system._launch(self._zero_velocity(), 0.0, 1.0, self.input[:nv], 1.0, top.b, velocity_only=True, pressure=system.views(self.output)[dim])
+        pressure = system.views(self.output)[dim]
+        if self.augmentation != 0.0:  # L r = [r_u + γ h_min G r_p, r_p] first: b = r_u − G (p̂ − γ h_min r_p) (module doc)
+            pressure = self._augmented_pressure(p_in, p_out)
+        system._launch(self._zero_velocity(), 0.0, 1.0, self.input[:nv], 1.0, top.b, velocity_only=True, pressure=pressure)
         if self.inner_iterations <= 1:
             self._velocity_solve()
             out_v = self.output[:nv]
@@ -1133,6 +1207,16 @@ class MultigridPreconditioner:
             inner(r, z, rho_new)
             tape.launch(direction, dim=n, inputs=[rho_new, rho, z, p], device=dev)
             rho, rho_new = rho_new, rho
+
+    def _augmented_pressure(self, p_in: wp.array, p_out: wp.array) -> wp.array:
+        """p̂ − γ h_min r_p at the cells (grid-shaped; device only: capturable)."""
+        system = self.system
+        if not hasattr(self, "_p_augmented"):
+            self._p_augmented = system.grid.zeros("centers")
+        sc = system.grid.scalar
+        tape.launch(K.vector_kernels(sc).axpby, dim=p_in.shape[0], device=system.grid.device,
+                    inputs=[sc(-self.augmentation / float(system.inv_hmin)), p_in, sc(1.0), p_out, self._p_augmented.flatten()])
+        return self._p_augmented
 
     def _zero_velocity(self) -> wp.array:
         if not hasattr(self, "_zv"):
@@ -1316,7 +1400,7 @@ def default_restart(size: int, itemsize: int, *, flexible: bool = False, budget_
 _PRECONDITIONER_OPTIONS = ("smoothing_steps", "coarsest_size", "viscosity_mean", "cycle", "chebyshev_interval",
                            "eigen_iterations", "inner_iterations", "smoothing_growth", "deflate", "use_cuda_graph",
                            "precision", "fused", "reuse_tolerance", "schur", "schur_cycles", "schur_fssa", "edge_blocks",
-                           "coarse")
+                           "coarse", "augmentation")
 
 
 def preconditioner_options(options: dict) -> dict:
