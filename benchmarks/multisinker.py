@@ -20,7 +20,9 @@ outside the clock):
   the default since session 8: exact 2 × 2 solves on the node pairs that a staircase's convex-corner
   stiff edges couple; :func:`warpmic.stokes.multigrid.stiff_edge_sets`);
 - ``multigrid_galerkin``: the default with Galerkin coarse operators R A P instead of rediscretised
-  ones (``coarse="galerkin"``, :mod:`warpmic.stokes.galerkin`; session 9);
+  ones (``coarse="galerkin"``, :mod:`warpmic.stokes.galerkin`; session 9); ``multigrid_rt0``: the same with the
+  Raviart-Thomas prolongation and restriction (``coarse="galerkin_rt0"``; session 10), ``multigrid_rt0_al3`` plus
+  ``augmentation=3``;
 - ``multigrid_al1`` / ``multigrid_al3``: the default with the augmented-Lagrangian velocity blocks,
   ``augmentation`` γ = 1 / 3 (A + γ G diag(η_n) Gᵀ on every level, Schur diagonal Ŝ⁻¹ − γ h_min; session 10);
 - ``direct``: scipy's sparse LU, where it fits (2D up to 256², 3D up to 24³), the reference for
@@ -86,6 +88,9 @@ METHOD_OPTIONS = {
     # the augmented-Lagrangian velocity blocks A + γ G diag(η_n) Gᵀ with the shifted Schur diagonal (session 10)
     "multigrid_al1": dict(method="multigrid", augmentation=1.0),
     "multigrid_al3": dict(method="multigrid", augmentation=3.0),
+    # Galerkin coarse levels with the divergence-preserving Raviart-Thomas transfers (session 10, round 2)
+    "multigrid_rt0": dict(method="multigrid", coarse="galerkin_rt0"),
+    "multigrid_rt0_al3": dict(method="multigrid", coarse="galerkin_rt0", augmentation=3.0),
     "direct": dict(method="direct"),
 }
 RADIUS = {2: 0.05, 3: 0.075}  # 6.4 cells at 128², 2.4 cells at 32³

@@ -202,3 +202,23 @@ def test_3d_multisinker_augmented_lagrangian_takes_fewer_iterations():
     assert sol.iterations <= 28 and sol.iterations < plain.iterations, (sol.iterations, plain.iterations)
     reach = int(np.argmax(history <= 1e-6))
     assert reach <= 17 and reach < int(np.argmax(np.asarray(plain.residuals) <= 1e-6)), reach
+
+
+def test_3d_multisinker_rt0_galerkin_takes_fewer_iterations():
+    """The 3D 16³ case (8 sinkers, Δη = 1e6) with Galerkin coarse levels built from the Raviart-Thomas transfers
+    (``coarse="galerkin_rt0"``, session 10): 28 FGMRES iterations and 18 to 1e-6 against the default's 30 and 20
+    (CPU, float64, measured; the multilinear Galerkin levels take 28 and 19), the residual recomputed with the
+    assembled K. Catches a cycle whose transfers are not the products' P (the coarse correction is then no
+    Galerkin projection) or a V-cycle that kept the multilinear transfers."""
+    scene = MultiSinker(3, 8, contrast=1e6, radius=0.075, seed=0)
+    grid = wm.Grid((16,) * 3, (1.0,) * 3, device="cpu")
+    spec = dict(viscosity=scene.viscosity, density=scene.density)
+    with warnings.catch_warnings():
+        warnings.simplefilter("ignore", StokesFloorWarning)
+        plain = wm.solve_stokes(grid, rtol=1e-8, max_iterations=60, **spec)
+        sol = wm.solve_stokes(grid, rtol=1e-8, max_iterations=60, coarse="galerkin_rt0", **spec)
+    assert sol.residual <= max(1e-8, sol.floor)
+    assert _independent_residual(sol, spec, grid) <= max(1e-8, sol.floor) * 1.01
+    assert sol.iterations <= 28 and sol.iterations < plain.iterations, (sol.iterations, plain.iterations)
+    reach = int(np.argmax(np.asarray(sol.residuals) <= 1e-6))
+    assert reach <= 18 and reach < int(np.argmax(np.asarray(plain.residuals) <= 1e-6)), reach

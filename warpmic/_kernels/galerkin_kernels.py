@@ -31,7 +31,7 @@ from typing import NamedTuple
 import warp as wp
 
 from .lattice import axis_funcs, types
-from .multigrid_kernels import transfer_funcs
+from .multigrid_kernels import rt0_weights, transfer_funcs
 
 
 @functools.cache
@@ -225,13 +225,16 @@ def transfer_type(dim: int, scalar: type):
 
 
 @functools.cache
-def galerkin_kernels(dim: int, scalar: type) -> GalerkinKernels:
-    """The triple product R A P (module doc): symbolic and numeric passes, row counts, column fill."""
+def galerkin_kernels(dim: int, scalar: type, rt0: bool = False) -> GalerkinKernels:
+    """The triple product R A P (module doc): symbolic and numeric passes, row counts, column fill. ``rt0``: P
+    the Raviart-Thomas prolongation (:func:`.multigrid_kernels.rt0_weights`; its zero weights drop out of the
+    pattern, so the coarse rows hold only what RT0 couples)."""
     vec, veci, _, _, Lattice = types(dim, scalar)
     Layout = layout_type(dim, scalar)
     Transfer = transfer_type(dim, scalar)
     shape_of, decode, inside, encode, _ = layout_funcs(dim, scalar)
-    weights, corner, position, unknown = transfer_funcs(dim, scalar)
+    multilinear_weights, corner, position, unknown = transfer_funcs(dim, scalar)
+    weights_rt0 = rt0_weights(dim, scalar)
     corners = 2**dim
     window = 3  # fine nodes within 3 of the coarse node's nearest (P's support: under 2 fine spacings + a strip)
     span = 2 * window + 1
@@ -255,15 +258,28 @@ def galerkin_kernels(dim: int, scalar: type) -> GalerkinKernels:
         return T.origin2
 
     @wp.func
-    def column_weights(lat: Lattice, of: vec, h: vec, centre: veci, target: veci) -> axis_weights:
+    def weights(lat: Lattice, p: vec, d: int):
+        """The prolongation's weights of a fine v_d node at p (multilinear, or RT0 with ``rt0``)."""
+        if wp.static(rt0):
+            return weights_rt0(lat, p, d)
+        return multilinear_weights(lat, p)
+
+    @wp.func
+    def column_weights(lat: Lattice, of: vec, h: vec, centre: veci, target: veci, d: int) -> axis_weights:
         """P[f, target] = Π_k W[k, f_k − centre_k + window] (the weights are tensor products): the 1D
-        weight of each fine index of the window on the coarse node target (both of one component)."""
+        weight of each fine index of the window on the coarse node target (both of component d)."""
         W = axis_weights()
         for k in range(wp.static(dim)):
             for t in range(span):
                 s = (of[k] + scalar(centre[k] - window + t) * h[k] - lat.origin[k]) * lat.inv_h[k]
                 a0, a1, b0, b1, _d0, _d1 = sample_weights(s, lat.n[k], lat.ghost[k, 0], lat.ghost[k, 1], lat.ghost[k, 2],
                                                           lat.ghost[k, 3])
+                if wp.static(rt0):
+                    if k != d:  # constant across d: the coarse cell holding the fine one (rt0_weights)
+                        a0 = wp.clamp(int(wp.floor(s + scalar(0.5))), 0, lat.n[k] - 1)
+                        a1 = a0
+                        b0 = scalar(1.0)
+                        b1 = scalar(0.0)
                 w = scalar(0.0)
                 if a0 == target[k]:
                     w += b0
@@ -308,7 +324,7 @@ def galerkin_kernels(dim: int, scalar: type) -> GalerkinKernels:
                 j, mg = decode(Lf, g)
                 if not unknown(mg, j, Lf.cells, int(j == Lf.open_axis)):
                     continue
-                i0, i1, w0, w1 = weights(lattice_of(T, j), position(mg, origin_of(T, j), T.h))
+                i0, i1, w0, w1 = weights(lattice_of(T, j), position(mg, origin_of(T, j), T.h), j)
                 for c in range(wp.static(corners)):
                     idx, w = corner(i0, i1, w0, w1, c)
                     if w == scalar(0.0) or not unknown(idx, j, Lc.cells, int(j == Lc.open_axis)):
@@ -335,7 +351,7 @@ def galerkin_kernels(dim: int, scalar: type) -> GalerkinKernels:
             for k in range(wp.static(dim)):
                 X = lat.origin[k] + scalar(mI[k]) / lat.inv_h[k]
                 centre[k] = int(wp.round((X - of[k]) / T.h[k]))
-            W = column_weights(lat, of, T.h, centre, mI)
+            W = column_weights(lat, of, T.h, centre, mI, d)
             total = 1
             for k in range(wp.static(dim)):
                 total *= span
@@ -369,7 +385,7 @@ def galerkin_kernels(dim: int, scalar: type) -> GalerkinKernels:
         n_f = Lf.start[3]
         j, mg = decode(Lf, g)
         live = unknown(mg, j, Lf.cells, int(j == Lf.open_axis))
-        i0, i1, w0, w1 = weights(lattice_of(T, j), position(mg, origin_of(T, j), T.h))
+        i0, i1, w0, w1 = weights(lattice_of(T, j), position(mg, origin_of(T, j), T.h), j)
         for c in range(wp.static(corners)):
             idx, w = corner(i0, i1, w0, w1, c)
             key = int(-1)

@@ -257,32 +257,86 @@ def transfer_funcs(dim: int, scalar: type):
 
 
 @functools.cache
-def transfer_kernels(dim: int, scalar: type) -> GridTransferKernels:
-    """Prolongation (add the interpolated coarse correction) and restriction (its transpose)."""
+def rt0_weights(dim: int, scalar: type):
+    """The lowest-order Raviart-Thomas weights of a fine v_d node on the coarse v_d lattice of a nested
+    level (coarse cells = fine cells / 2 or = fine cells along each axis): ``weights_rt0(lattice, point, d)``,
+    the same (i0, i1, w0, w1) as :func:`transfer_funcs`' ``weights``, linear along d (a fine face on a coarse face
+    takes its value, one midway the mean of the two) and constant across d (the value of the coarse cell holding
+    the fine one: w0 = 1 on node round(s), w1 = 0), so a coarse field's fine divergence on each fine cell is its
+    coarse divergence on the cell holding it. No wall strips arise (the face lattice along d spans the box; across
+    d the fine cell centre is inside its coarse cell), so the ghost rules are not read."""
+    vec, veci, _, _, Lattice = types(dim, scalar)
+    sample_weights = axis_funcs(scalar)[0]
+
+    @wp.func
+    def weights_rt0(lat: Lattice, p: vec, d: int):
+        i0 = veci()
+        i1 = veci()
+        w0 = vec()
+        w1 = vec()
+        for k in range(wp.static(dim)):
+            s = (p[k] - lat.origin[k]) * lat.inv_h[k]
+            if k == d:
+                a0, a1, b0, b1, _d0, _d1 = sample_weights(s, lat.n[k], lat.ghost[k, 0], lat.ghost[k, 1], lat.ghost[k, 2],
+                                                          lat.ghost[k, 3])
+                i0[k] = a0
+                i1[k] = a1
+                w0[k] = b0
+                w1[k] = b1
+            else:
+                a = wp.clamp(int(wp.floor(s + scalar(0.5))), 0, lat.n[k] - 1)
+                i0[k] = a
+                i1[k] = a
+                w0[k] = scalar(1.0)
+                w1[k] = scalar(0.0)
+        return i0, i1, w0, w1
+
+    return weights_rt0
+
+
+@functools.cache
+def transfer_kernels(dim: int, scalar: type, rt0: bool = False) -> GridTransferKernels:
+    """Prolongation (add the interpolated coarse correction) and restriction (its transpose); ``rt0``: with the
+    Raviart-Thomas weights (:func:`rt0_weights`) in place of the multilinear ones."""
     vec, veci, _, _, Lattice = types(dim, scalar)
     array = wp.array(dtype=scalar, ndim=dim)
     read, add = index_funcs(dim, scalar)
     corners = 2**dim
     weights, corner, position, unknown = transfer_funcs(dim, scalar)
+    weights_rt0 = rt0_weights(dim, scalar)
 
     @wp.func
     def prolong_at(coarse: array, lat: Lattice, n: veci, origin: vec, h: vec, d: int, cells_c: veci, open_hi: int) -> scalar:
-        i0, i1, w0, w1 = weights(lat, position(n, origin, h))
         value = scalar(0.0)
-        for c in range(wp.static(corners)):
-            idx, w = corner(i0, i1, w0, w1, c)
-            if unknown(idx, d, cells_c, open_hi):
-                value += w * read(coarse, idx)
+        if wp.static(rt0):
+            j0, j1, v0, v1 = weights_rt0(lat, position(n, origin, h), d)
+            for c in range(wp.static(corners)):
+                idx, w = corner(j0, j1, v0, v1, c)
+                if w != scalar(0.0) and unknown(idx, d, cells_c, open_hi):
+                    value += w * read(coarse, idx)
+        else:
+            i0, i1, w0, w1 = weights(lat, position(n, origin, h))
+            for c in range(wp.static(corners)):
+                idx, w = corner(i0, i1, w0, w1, c)
+                if unknown(idx, d, cells_c, open_hi):
+                    value += w * read(coarse, idx)
         return value
 
     @wp.func
     def restrict_at(value: scalar, lat: Lattice, n: veci, origin: vec, h: vec, d: int, cells_c: veci, coarse: array,
                     open_hi: int):
-        i0, i1, w0, w1 = weights(lat, position(n, origin, h))
-        for c in range(wp.static(corners)):
-            idx, w = corner(i0, i1, w0, w1, c)
-            if unknown(idx, d, cells_c, open_hi):
-                add(coarse, idx, w * value)
+        if wp.static(rt0):
+            j0, j1, v0, v1 = weights_rt0(lat, position(n, origin, h), d)
+            for c in range(wp.static(corners)):
+                idx, w = corner(j0, j1, v0, v1, c)
+                if w != scalar(0.0) and unknown(idx, d, cells_c, open_hi):
+                    add(coarse, idx, w * value)
+        else:
+            i0, i1, w0, w1 = weights(lat, position(n, origin, h))
+            for c in range(wp.static(corners)):
+                idx, w = corner(i0, i1, w0, w1, c)
+                if unknown(idx, d, cells_c, open_hi):
+                    add(coarse, idx, w * value)
 
     if dim == 2:
 

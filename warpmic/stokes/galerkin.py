@@ -27,9 +27,11 @@ from .._kernels import galerkin_kernels as GK
 from .._kernels.lattice import types
 from . import _tape as tape
 
-__all__ = ["SparseMatrix", "GalerkinHierarchy", "transfer_matrix", "kronecker_transfer"]
+__all__ = ["SparseMatrix", "GalerkinHierarchy", "transfer_matrix", "rt0_transfer_matrix", "kronecker_transfer",
+           "check_nested"]
 
 _COMPONENTS = ("vx", "vy", "vz")
+PROLONGATIONS = ("multilinear", "rt0")  # P of the Galerkin products (GalerkinHierarchy)
 _INDEX_LIMIT = 2**31 - 1  # entries of one array the int32 kernel indices reach
 _TABLE_ENTRIES = 2**26  # flags of one chunk of rows in the symbolic pass (256 MB)
 
@@ -130,9 +132,16 @@ def probe(level, matrix: SparseMatrix, colours: wp.array, e: wp.array, y: wp.arr
 
 class GalerkinHierarchy:
     """The coarse matrices of a list of :class:`~warpmic.stokes.multigrid._Level`: patterns at
-    construction, values by :meth:`update` (after the fine viscosity changed)."""
+    construction, values by :meth:`update` (after the fine viscosity changed). ``prolongation``: P of the
+    products, ``"multilinear"`` (the V-cycle's default transfer) or ``"rt0"`` (the Raviart-Thomas one,
+    :func:`rt0_transfer_matrix`; nested levels only, :func:`check_nested`) — the V-cycle must use the same."""
 
-    def __init__(self, levels: list) -> None:
+    def __init__(self, levels: list, *, prolongation: str = "multilinear") -> None:
+        if prolongation not in PROLONGATIONS:
+            raise ValueError(f"prolongation must be one of {PROLONGATIONS}, got {prolongation!r}")
+        self.rt0 = prolongation == "rt0"
+        if self.rt0:
+            check_nested(levels)
         self.levels = levels
         top = levels[0]
         dim, sc, dev = top.system.dim, top.system.grid.scalar, top.system.grid.device
@@ -143,7 +152,7 @@ class GalerkinHierarchy:
                   device=dev)
         self.matrices = [self.fine]
         self.products = []
-        kernels = GK.galerkin_kernels(dim, sc)
+        kernels = GK.galerkin_kernels(dim, sc, self.rt0)
         for fine, coarse in zip(levels[:-1], levels[1:]):
             A = self.matrices[-1]
             T, Lf, Lc = _transfer(fine, coarse), _layout(fine.system), _layout(coarse.system)
@@ -196,7 +205,7 @@ class GalerkinHierarchy:
         top = self.levels[0]
         dim, sc, dev = top.system.dim, top.system.grid.scalar, top.system.grid.device
         probe(top, self.fine, self.colours, *self._work)
-        kernels = GK.galerkin_kernels(dim, sc)
+        kernels = GK.galerkin_kernels(dim, sc, self.rt0)
         for A, C, pr, coarse in zip(self.matrices[:-1], self.matrices[1:], self.products, self.levels[1:]):
             wp.launch(kernels.numeric, dim=C.rows, device=dev,
                       inputs=[pr["Lf"], pr["Lc"], A.width, A.columns, A.values, pr["r_width"], pr["r_rows"], pr["r_vals"],
@@ -240,6 +249,50 @@ def transfer_matrix(fine, coarse) -> sp.csr_matrix:
                 if d != fs.open_axis:
                     keep_f[-1] = keep_c[-1] = 0.0
                 M = sp.diags(keep_f) @ M @ sp.diags(keep_c)
+            factors.append(M)
+        blocks.append(factors)
+    return kronecker_transfer(blocks)
+
+
+def check_nested(levels: list) -> None:
+    """Refuse, by name, a hierarchy with a non-nested step (the RT0 prolongation needs each coarse cell to be
+    two fine cells, or one, along every axis: even cell counts down to the coarsest level)."""
+    for fine, coarse in zip(levels[:-1], levels[1:]):
+        nf, nc = fine.system.grid.cells, coarse.system.grid.cells
+        if any(f not in (c, 2 * c) for f, c in zip(nf, nc)):
+            raise ValueError(f"coarse='galerkin_rt0' needs nested levels (each cell count even down to the coarsest "
+                             f"level), got {nf} → {nc}; pick cell counts with more factors of 2, a larger "
+                             "coarsest_size, or coarse='galerkin'")
+
+
+def rt0_transfer_matrix(fine, coarse) -> sp.csr_matrix:
+    """The lowest-order Raviart-Thomas prolongation between two nested levels as a scipy matrix, written apart
+    from the kernels (the tests' reference): per component d the Kronecker product of, along d, the linear
+    interpolation between coarse faces (fine face 2I on coarse face I: weight 1; fine face 2I + 1: 1/2 from faces
+    I and I + 1; an axis not coarsened: the identity) and, across d, the piecewise-constant injection (fine cell
+    i takes coarse cell i // 2), the Dirichlet rows and columns along d dropped as :func:`transfer_matrix` does."""
+    fs, cs = fine.system, coarse.system
+    check_nested([fine, coarse])
+    blocks = []
+    for d in range(fs.dim):
+        factors = []
+        for k in range(fs.dim):
+            nf, nc = fs.grid.cells[k], cs.grid.cells[k]
+            ratio = nf // nc
+            if k == d:  # faces 0..nf
+                i = np.arange(nf + 1)
+                lo = i // ratio
+                frac = (i % ratio) / ratio
+                hi = np.minimum(lo + 1, nc)
+                M = sp.coo_matrix((np.concatenate([1.0 - frac, frac]), (np.tile(i, 2), np.concatenate([lo, hi]))),
+                                  shape=(nf + 1, nc + 1)).tocsr()
+                keep_f, keep_c = np.ones(nf + 1), np.ones(nc + 1)
+                keep_f[0] = keep_c[0] = 0.0
+                if d != fs.open_axis:
+                    keep_f[-1] = keep_c[-1] = 0.0
+                M = sp.diags(keep_f) @ M @ sp.diags(keep_c)
+            else:  # cell centres: the coarse cell holding the fine one
+                M = sp.coo_matrix((np.ones(nf), (np.arange(nf), np.arange(nf) // ratio)), shape=(nf, nc)).tocsr()
             factors.append(M)
         blocks.append(factors)
     return kronecker_transfer(blocks)

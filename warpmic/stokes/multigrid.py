@@ -186,7 +186,7 @@ _MEANS = ("arithmetic", "geometric", "harmonic", "maximum")  # the coarsen_kerne
 # (w-BFBT, Rudi et al. 2017) or w = diag A (scaled BFBT / LSC), at the velocity nodes
 SCHUR = ("lumped", "wbfbt", "lsc")
 # coarse velocity operators: rediscretised with coarsened viscosities (default), or Galerkin R A P (.galerkin)
-COARSE = ("rediscretised", "galerkin")
+COARSE = ("rediscretised", "galerkin", "galerkin_rt0")  # galerkin_rt0: with the Raviart-Thomas transfers (session 10)
 
 
 def coarsen_viscosity(fine: StokesSystem, coarse: StokesSystem, *, mean: str = "arithmetic") -> None:
@@ -287,6 +287,7 @@ class _Level:
         self.fused = False  # residuals b − A x by the fused sweep (MultigridPreconditioner's ``fused``)
         self.matrix = None  # a Galerkin level's operator (.galerkin.SparseMatrix), applied instead of the stencil
         self.augmentation = 0.0  # γ of this level's augmented velocity block A + γ G diag(η_n) Gᵀ (``augmentation``)
+        self.rt0 = False  # transfers between this level and the finer one by the Raviart-Thomas weights (galerkin_rt0)
 
     def augment(self, gamma: float) -> None:
         """Make this level's velocity block the augmented one (γ > 0), with its own diagonal (the system's
@@ -314,11 +315,12 @@ class _Level:
 def transfer(fine: _Level, coarse: _Level, *, restrict: bool, source: wp.array | None = None,
              target: wp.array | None = None) -> None:
     """``restrict``: coarse.b += R fine.r, R = (Π h_f/h_c) Pᵀ; else fine.x += P coarse.x, P the
-    multilinear prolongation (:func:`~warpmic._kernels.multigrid_kernels.transfer_kernels`; device only: capturable).
+    multilinear prolongation (:func:`~warpmic._kernels.multigrid_kernels.transfer_kernels`; device only: capturable),
+    or the Raviart-Thomas one where ``coarse.rt0`` (``coarse="galerkin_rt0"``).
     ``source`` / ``target``: other flat velocity vectors of the two levels in place of those (the FSSA mode's
     coarse set-up, :mod:`.fssa_schur`)."""
     grid, sc = fine.system.grid, fine.system.grid.scalar
-    prolong, restriction = MK.transfer_kernels(grid.dim, sc)
+    prolong, restriction = MK.transfer_kernels(grid.dim, sc, True) if coarse.rt0 else MK.transfer_kernels(grid.dim, sc)
     h = grid.vec(*grid.spacing)
     if restrict:
         fine_r = fine.system._velocity_views(fine.r if source is None else source)
@@ -569,7 +571,9 @@ class MultigridPreconditioner:
     ``reuse_tolerance``: the relative viscosity change up to which ``refresh(reuse=True)`` keeps the
     coarsest inverse and the deflation (:meth:`refresh`). ``coarse``: the coarse velocity operators,
     ``"rediscretised"`` (default: each level's stencil with the coarsened viscosities) or
-    ``"galerkin"`` (R A P of the level above, :mod:`.galerkin`; module doc). ``augmentation``: γ ≥ 0 of the
+    ``"galerkin"`` (R A P of the level above, :mod:`.galerkin`; module doc) or ``"galerkin_rt0"`` (the same with
+    the divergence-preserving Raviart-Thomas prolongation and its restriction, in the products and the cycle's
+    transfers; nested levels only: even cell counts down to the coarsest level). ``augmentation``: γ ≥ 0 of the
     augmented-Lagrangian velocity blocks A + γ G diag(η_n) Gᵀ and the shifted Schur diagonal Ŝ⁻¹ − γ h_min
     (module doc; 0, the default: the plain preconditioner)."""
 
@@ -681,10 +685,13 @@ class MultigridPreconditioner:
             if self.augmentation != 0.0:  # every level's velocity block augmented with the same γ (module doc)
                 level.augment(self.augmentation)
         self._galerkin = None
-        if self.coarse == "galerkin" and len(self.levels) > 1:
+        if self.coarse in ("galerkin", "galerkin_rt0") and len(self.levels) > 1:
             from .galerkin import GalerkinHierarchy
 
-            self._galerkin = GalerkinHierarchy(self.levels)  # the patterns; refresh() computes the values
+            rt0 = self.coarse == "galerkin_rt0"
+            self._galerkin = GalerkinHierarchy(self.levels, prolongation="rt0" if rt0 else "multilinear")
+            for level in self.levels[1:]:
+                level.rt0 = rt0  # the V-cycle's transfers are the products' P  # the patterns; refresh() computes the values
             for level, matrix in zip(self.levels[1:], self._galerkin.matrices[1:]):
                 level.matrix = matrix
                 level.fused = False  # (the fused sweeps are the stencil's)
