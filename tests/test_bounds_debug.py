@@ -126,6 +126,13 @@ STOKES_SCRIPT = textwrap.dedent(
         for coarse in ("rediscretised", "galerkin"):
             wm.solve_stokes(grid, viscosity=two, density=lambda *x: x[-1], method="multigrid", rtol=1e-3, coarsest_size=20,
                             coarse=coarse, augmentation=2.0, bc={"left": "no_slip"})
+        # the Raviart-Thomas transfers (session 10, round 2): nested levels (an axis stopping at 2 cells), the
+        # clamped coarse cells and faces at the walls, a free surface's open rows, with and without augmentation
+        nested = wm.Grid(cells=(8, 4) if len(cells) == 2 else (8, 4, 2), extent=(1.0,) * len(cells), device="cpu")
+        wm.StokesSolver(nested, method="multigrid", coarsest_size=20, rtol=1e-3, bc={top: "free_surface"},
+                        coarse="galerkin_rt0").solve(eta, density=lambda *x: 1.0 + x[0])
+        wm.solve_stokes(nested, viscosity=two, density=lambda *x: x[-1], method="multigrid", rtol=1e-3, coarsest_size=20,
+                        coarse="galerkin_rt0", augmentation=2.0, bc={"left": "no_slip"})
         from warpmic.surface import Topography
         for wall in (False, True):
             surface = Topography(grid, 0.9 if not wall else 1.0, wall=wall)

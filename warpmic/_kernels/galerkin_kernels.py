@@ -2,7 +2,9 @@
 
 P is the prolongation of :func:`.multigrid_kernels.transfer_kernels` (multilinear weights of each fine
 v_d node on the coarse v_d lattice, ghost rules in the wall strips, Dirichlet rows and columns out)
-and R = (Π_k h_f,k / h_c,k) Pᵀ its restriction, so the coarse operator the cycle sees is
+(or, with ``rt0``, its Raviart-Thomas weights, :func:`.multigrid_kernels.rt0_weights`: linear along d, constant
+across; the zero weights skipped, so the pattern is RT0's) and R = (Π_k h_f,k / h_c,k) Pᵀ its restriction, so the
+coarse operator the cycle sees is
 
     (A_c)_IJ = s Σ_f Σ_g P_fI (A_f)_fg P_gJ,   s = Π_k h_f,k / h_c,k.
 

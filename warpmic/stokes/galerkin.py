@@ -15,6 +15,14 @@ operator by probing with 3^dim colours per component (:func:`~warpmic._kernels.g
 pattern and matrix lives on the device (:mod:`warpmic._kernels.galerkin_kernels`); the patterns are
 built once per hierarchy, the values at each refresh. Coarse matrices hold ~130-170 entries a row
 in 3D (against 13-15 for the stencil), so a coarse sweep costs several times a rediscretised one.
+
+``prolongation="rt0"`` (``MultigridPreconditioner(coarse="galerkin_rt0")``, session 10) builds the products, and
+the V-cycle transfers, with the lowest-order Raviart-Thomas prolongation instead (:func:`rt0_transfer_matrix`;
+:func:`~warpmic._kernels.multigrid_kernels.rt0_weights`): v_d linear along d between the coarse faces, constant
+across d over each coarse cell, so the fine divergence of a prolonged field is its coarse divergence on every
+fine cell (divergence-free coarse fields stay divergence-free) and its zero weights drop out of the pattern:
+~10-20 entries a coarse row in 3D. Nested levels only (even cell counts down to the coarsest level; refused by
+name otherwise, :func:`check_nested`).
 """
 
 from __future__ import annotations
