@@ -106,6 +106,16 @@ options raise. The numpy harness (``benchmarks/stokes_levers.py``) names the nex
 with the divergence-preserving lowest-order Raviart-Thomas prolongation instead of the multilinear one (coarse rows of
 ~20 entries): 8 sinkers 22 / 22 / 24 iterations at 16³ / 32³ / 64³ (16 at 32³ with γ = 3) against 30 / 24 / 28.
 
+Raviart-Thomas Galerkin levels (option ``coarse="galerkin_rt0"``, session 10, round 2; :mod:`.galerkin`): the
+Galerkin products and the V-cycle's own transfers use the lowest-order Raviart-Thomas prolongation (v_d linear
+along d between coarse faces, constant across d over each coarse cell;
+:func:`~warpmic._kernels.multigrid_kernels.rt0_weights`) and R = (Π h_f/h_c) Pᵀ, so a coarse field's fine
+divergence is its coarse divergence on each fine cell and the coarse rows hold only what RT0 couples (10-20
+entries in 3D, against 115-170 multilinear). Nested levels only (even cell counts down to the coarsest level;
+refused by name). Measured (CPU, float64, rtol 1e-8, 8 sinkers at 1e6; benchmarks/results/README.md, "Session 10,
+Stokes round 2"): 3D 16³ / 32³ / 64³ 28 / 23 / 25 iterations (18 / 17 / 19 to 1e-6) against the default's
+30 / 24 / 28 (20 / 18 / 21), +2 from 32³ to 64³; with ``augmentation=3`` 23 / 17 / 22 (14 / 13 / 17).
+
 Schur options (``schur``, session 7): ``"lumped"`` (default) is the diagonal above; ``"wbfbt"`` and
 ``"lsc"`` are the BFBT approximation (Elman et al. 2006; Rudi, Stadler & Ghattas 2017)
 
