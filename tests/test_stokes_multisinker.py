@@ -181,6 +181,18 @@ def test_3d_multisinker_default_count_with_edge_blocks():
     assert int(np.argmax(history <= 1e-6)) <= 24
 
 
+def _sinkers_16_against_default(**options):
+    """3D 16³, 8 sinkers at Δη = 1e6, rtol 1e-8: (default solve, solve with ``options``, spec, grid)."""
+    scene = MultiSinker(3, 8, contrast=1e6, radius=0.075, seed=0)
+    grid = wm.Grid((16,) * 3, (1.0,) * 3, device="cpu")
+    spec = dict(viscosity=scene.viscosity, density=scene.density)
+    with warnings.catch_warnings():
+        warnings.simplefilter("ignore", StokesFloorWarning)
+        plain = wm.solve_stokes(grid, rtol=1e-8, max_iterations=60, **spec)
+        sol = wm.solve_stokes(grid, rtol=1e-8, max_iterations=60, **options, **spec)
+    return plain, sol, spec, grid
+
+
 def test_3d_multisinker_augmented_lagrangian_takes_fewer_iterations():
     """The same 3D 16³ case with the augmented-Lagrangian velocity blocks (``augmentation=3``, session 10): 26
     FGMRES iterations and 15 to reach 1e-6 against the default's 30 and 20 (CPU, float64, measured), and the
@@ -189,13 +201,7 @@ def test_3d_multisinker_augmented_lagrangian_takes_fewer_iterations():
     Schur shift Ŝ⁻¹ − γ h_min (with (1 + γ) Ŝ⁻¹ instead: 32 iterations, 27 to 1e-6, in the numpy harness
     ``benchmarks/stokes_levers.py``, whose cycle takes 20 / 15 with the shift), or a solve that stops on the
     augmented residual."""
-    scene = MultiSinker(3, 8, contrast=1e6, radius=0.075, seed=0)
-    grid = wm.Grid((16,) * 3, (1.0,) * 3, device="cpu")
-    spec = dict(viscosity=scene.viscosity, density=scene.density)
-    with warnings.catch_warnings():
-        warnings.simplefilter("ignore", StokesFloorWarning)
-        plain = wm.solve_stokes(grid, rtol=1e-8, max_iterations=60, **spec)
-        sol = wm.solve_stokes(grid, rtol=1e-8, max_iterations=60, augmentation=3.0, **spec)
+    plain, sol, spec, grid = _sinkers_16_against_default(augmentation=3.0)
     history = np.asarray(sol.residuals)
     assert sol.residual <= max(1e-8, sol.floor)
     assert _independent_residual(sol, spec, grid) <= max(1e-8, sol.floor) * 1.01
@@ -210,13 +216,7 @@ def test_3d_multisinker_rt0_galerkin_takes_fewer_iterations():
     (CPU, float64, measured; the multilinear Galerkin levels take 28 and 19), the residual recomputed with the
     assembled K. Catches a cycle whose transfers are not the products' P (the coarse correction is then no
     Galerkin projection) or a V-cycle that kept the multilinear transfers."""
-    scene = MultiSinker(3, 8, contrast=1e6, radius=0.075, seed=0)
-    grid = wm.Grid((16,) * 3, (1.0,) * 3, device="cpu")
-    spec = dict(viscosity=scene.viscosity, density=scene.density)
-    with warnings.catch_warnings():
-        warnings.simplefilter("ignore", StokesFloorWarning)
-        plain = wm.solve_stokes(grid, rtol=1e-8, max_iterations=60, **spec)
-        sol = wm.solve_stokes(grid, rtol=1e-8, max_iterations=60, coarse="galerkin_rt0", **spec)
+    plain, sol, spec, grid = _sinkers_16_against_default(coarse="galerkin_rt0")
     assert sol.residual <= max(1e-8, sol.floor)
     assert _independent_residual(sol, spec, grid) <= max(1e-8, sol.floor) * 1.01
     assert sol.iterations <= 28 and sol.iterations < plain.iterations, (sol.iterations, plain.iterations)

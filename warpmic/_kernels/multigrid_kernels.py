@@ -266,24 +266,14 @@ def rt0_weights(dim: int, scalar: type):
     coarse divergence on the cell holding it. No wall strips arise (the face lattice along d spans the box; across
     d the fine cell centre is inside its coarse cell), so the ghost rules are not read."""
     vec, veci, _, _, Lattice = types(dim, scalar)
-    sample_weights = axis_funcs(scalar)[0]
+    weights = transfer_funcs(dim, scalar)[0]
 
     @wp.func
     def weights_rt0(lat: Lattice, p: vec, d: int):
-        i0 = veci()
-        i1 = veci()
-        w0 = vec()
-        w1 = vec()
+        i0, i1, w0, w1 = weights(lat, p)  # along d: the linear weights between the coarse faces (no wall strip)
         for k in range(wp.static(dim)):
-            s = (p[k] - lat.origin[k]) * lat.inv_h[k]
-            if k == d:
-                a0, a1, b0, b1, _d0, _d1 = sample_weights(s, lat.n[k], lat.ghost[k, 0], lat.ghost[k, 1], lat.ghost[k, 2],
-                                                          lat.ghost[k, 3])
-                i0[k] = a0
-                i1[k] = a1
-                w0[k] = b0
-                w1[k] = b1
-            else:
+            if k != d:
+                s = (p[k] - lat.origin[k]) * lat.inv_h[k]
                 a = wp.clamp(int(wp.floor(s + scalar(0.5))), 0, lat.n[k] - 1)
                 i0[k] = a
                 i1[k] = a
