@@ -32,8 +32,8 @@ if [ "${PARTS:-}" = "s7graph" ]; then  # session 7, issue 17: gpu_step.py --part
   exit 0
 fi
 if [ "${PARTS:-}" = "w9" ]; then  # what gpu_session.sh w9 / w10 load beyond w6 (Galerkin levels, FSSA band, debiased scatter)
-  for cmd in "benchmarks/multisinker.py --device cpu --sphere-sizes 8 --sphere-means staircase --sphere-options [{},{\"coarse\":\"galerkin\"},{\"augmentation\":1.0}] --suffix _pre" \
-             "benchmarks/multisinker.py --device cpu --methods multigrid,multigrid_al1 --cases 3:8:2:1e6 --suffix _pre" \
+  for cmd in "benchmarks/multisinker.py --device cpu --sphere-sizes 8 --sphere-means staircase --sphere-options [{},{\"coarse\":\"galerkin\"},{\"coarse\":\"galerkin_rt0\"}] --suffix _pre" \
+             "benchmarks/multisinker.py --device cpu --methods multigrid,multigrid_rt0,multigrid_rt0_al3 --cases 3:8:2:1e6 --suffix _pre" \
              "benchmarks/free_surface.py --device cpu --part cost --cost-sizes 16 --cost-cases plain s9a cg band" \
              "benchmarks/thermal.py --device cpu --no-blankenbach --stage-cost --cost-2d 16 --cost-3d 8 --cost-steps 1 --cost-warmup 1 --results $scratch" \
              "benchmarks/thermal_2a_mic.py --device cpu --stokes scene --cells 8 --steps 3 --log-every 1 --tag _pre --variant nodes_debiased_w1=scatter:debiased;debias_weight:1;viscosity_laws_at:nodes"; do

@@ -140,11 +140,11 @@ case "${1:-}" in
     timeout $(( $(left) - 10 )) python benchmarks/free_surface.py --device cuda --part case2 --cells 84 240 --dt-cap 50 --wall-limit $(( $(left) - 30 )) 2>&1 | tee -a "$LOG" | tail -8
     tar -C benchmarks/results -cf "$OUT/results_w8one.tar" $(cd benchmarks/results && ls | grep -E "(thermal|multisinker|free_surface)_.*(NVIDIA|cuda)")
     ;;
-  w10)  # session 10: sphere ± Galerkin / AL and 3D 8 sinkers ± AL (16), 2a MIC 128² with the law at the nodes and the stage cost (11), FSSA cost (13)
+  w10)  # session 10: sphere ± Galerkin (multilinear / RT0) and 3D 8 sinkers ± RT0 (+ AL) (16), 2a MIC 128² with the law at the nodes and the stage cost (11), FSSA cost (13)
     timeout 150 python benchmarks/multisinker.py --device cuda --sphere-sizes 32,64,128 --sphere-means staircase \
-      --sphere-options '[{}, {"coarse": "galerkin"}, {"augmentation": 1.0}]' --sphere-cost --suffix _galerkin_al_s10 2>&1 | tee -a "$LOG" | tail -10
-    timeout 110 python benchmarks/multisinker.py --device cuda --methods multigrid,multigrid_al1 \
-      --cases 3:32:8:1e6,3:64:8:1e6,3:128:8:1e6 --restart 48 --suffix _al_s10 2>&1 | tee -a "$LOG" | tail -8
+      --sphere-options '[{}, {"coarse": "galerkin"}, {"coarse": "galerkin_rt0"}]' --sphere-cost --suffix _galerkin_rt0_s10 2>&1 | tee -a "$LOG" | tail -10
+    timeout 140 python benchmarks/multisinker.py --device cuda --methods multigrid,multigrid_rt0,multigrid_rt0_al3 \
+      --cases 3:32:8:1e6,3:64:8:1e6,3:128:8:1e6 --restart 48 --suffix _rt0_s10 2>&1 | tee -a "$LOG" | tail -8
     timeout 150 python3 benchmarks/thermal_2a_mic.py --device cuda --stokes scene --cells 128 --steps 100000 \
       --log-every 100 --max-seconds 120 --tag _s10_gpu_128 \
       --start-file benchmarks/results/thermal_2a_eulerian_cpu_float64_2026-12-16_s8_order4_128_128_T.npz \
