@@ -156,7 +156,8 @@ def case_cells(args, case: str) -> list[int]:
 
 
 def thermal_options(args) -> dict | None:
-    """The temperature cycle's T⁰ scatter (``--scatter``, ``--debias-weight``), None for the defaults."""
+    """The temperature cycle's T⁰ scatter (``--scatter``, ``--debias-weight``) and ``--diffusion-order``, None for
+    the defaults."""
     options = {}
     if args.scatter is not None:
         options["scatter"] = args.scatter
@@ -164,6 +165,10 @@ def thermal_options(args) -> dict | None:
         options["debias_weight"] = args.debias_weight
     if args.wall_relaxation:
         options["wall_relaxation"] = True
+    if args.diffusion_order != 2:
+        options["diffusion_order"] = args.diffusion_order
+    if args.fixed_wall_rows is not None:
+        options["fixed_wall_rows"] = args.fixed_wall_rows
     return options or None
 
 
@@ -954,6 +959,10 @@ def main(argv=None) -> None:
     parser.add_argument("--scatter", default=None, choices=("plain", "debiased"),
                         help="the temperature cycle's marker → node T⁰ (default: the library's, plain)")
     parser.add_argument("--debias-weight", type=float, default=None, help="w of the debiased scatter (default 0.5)")
+    parser.add_argument("--diffusion-order", type=int, default=2, choices=(2, 4),
+                        help="the grid temperature solve's diffusion operator (ThermalSolver diffusion_order; default 2)")
+    parser.add_argument("--fixed-wall-rows", default=None, choices=("one_sided", "second_order"),
+                        help="with --diffusion-order 4: the row beside a fixed-temperature wall (ThermalSolver fixed_wall_rows)")
     parser.add_argument("--wall-relaxation", action="store_true",
                         help="keep the markers' subgrid relaxation toward fixed wall temperatures")
     parser.add_argument("--courant", type=float, default=None, help="Courant number (default: the scene's)")

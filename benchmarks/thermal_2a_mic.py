@@ -68,7 +68,7 @@ import numpy as np
 from _common import device_tag, load_scene, metadata, write_json
 
 FLOAT_KEYS = ("courant", "subgrid_diffusion", "debias_weight")
-INT_KEYS = ("per_cell",)
+INT_KEYS = ("per_cell", "diffusion_order")
 FLAG_KEYS = ("wall_relaxation",)
 
 
@@ -85,7 +85,8 @@ def parse_options(text: str) -> dict:
 
 
 def build(scene, cells: int, start, options: dict, *, device: str, per_cell: int, stokes: str = "direct"):
-    keys = ("transfer", "subgrid_diffusion", "scatter", "debias_weight", "wall_relaxation")
+    keys = ("transfer", "subgrid_diffusion", "scatter", "debias_weight", "wall_relaxation", "diffusion_order",
+            "fixed_wall_rows")
     thermal = {k: options[k] for k in keys if k in options} or None
     return scene.build("2a", cells, device=device, per_cell=options.get("per_cell", per_cell), courant=options.get("courant", scene.COURANT),
                        stokes={"method": "direct"} if stokes == "direct" else None, thermal=thermal, initial=start,
@@ -260,7 +261,8 @@ def frozen_velocity(scene, start_file: str, options: dict, *, device: str, per_c
     markers.add_field("T", field_from_file(start_file)(*markers.positions.numpy().T))
     fluid = wm.Material("fluid", density=1.0, viscosity=1.0, thermal_conductivity=1.0, heat_capacity=1.0,
                         thermal_expansion=1.0, reference_temperature=0.0)
-    keys = ("transfer", "subgrid_diffusion", "scatter", "debias_weight", "wall_relaxation")
+    keys = ("transfer", "subgrid_diffusion", "scatter", "debias_weight", "wall_relaxation", "diffusion_order",
+            "fixed_wall_rows")
     model = wm.Model(grid, markers, wm.Materials([fluid]), velocity=velocity, temperature_bc=scene.WALLS,
                      courant=float(options.get("courant", scene.COURANT)),
                      thermal={k: options[k] for k in keys if k in options} or None)

@@ -44,6 +44,19 @@ THERMAL_SCRIPT = textwrap.dedent(
         flow = wm.Velocity.from_function(grid, lambda *x: tuple(c * c for c in x), walls="no_slip")
         wm.heating.shear_heating(flow, 2.0)
         wm.heating.adiabatic_heating(model.temperature, flow, (0.0,) * (dim - 1) + (-1.0,), expansion_density=1.0)
+    # diffusion_order=4: the correction's stencils reach two nodes (one-sided rows beside fixed walls, the mirror at
+    # insulating and flux walls), on the smallest grids it allows (6 nodes an axis), 2D and 3D, one varying k
+    for cells in ((5, 6), (5, 5, 6)):
+        dim = len(cells)
+        grid = wm.Grid(cells=cells, extent=(1.0,) * dim, device="cpu", dtype=np.float64)
+        sides = {"left": 0.0, "right": ("flux", 1.0), "bottom" if dim == 2 else "back": 1.0}
+        solver = wm.thermal.ThermalSolver(grid, bc=sides, diffusion_order=4)
+        shape = grid.shape("nodes")
+        t = wm.GridField.from_numpy(grid, np.random.default_rng(0).random(shape), at="nodes")
+        k = wm.GridField.from_numpy(grid, 1.0 + (np.arange(np.prod(shape)) % 3 == 0).reshape(shape), at="nodes")
+        solver.correction(t, conductivity=k, heat_source=1.0)
+        solver.solve(t, 0.1, conductivity=k)
+        solver.solve(t, None, heat_source=1.0)
     print("bounds ok")
     """
 )

@@ -141,11 +141,33 @@ class ThermalSolver:
     ``"backward_euler"`` or ``"crank_nicolson"``; CG stops at ‖r‖ ≤ max(rtol ‖r₀‖, atol) (‖·‖ of
     the volume-scaled residual), ``max_iterations`` (default 10 × nodes^(1/dim) + 100), checked
     every ``check_every`` iterations.
+
+    ``diffusion_order``: 2 (default) or 4. With 4 the implicit operator stays the second-order L2 (SPD, the
+    same CG) and the fourth-order part enters as an explicit source from T⁰ (deferred correction):
+
+        (ρc/Δt − θ L2) T¹ = (ρc/Δt + (1−θ) L2) T⁰ + (L4 − L2) T⁰ + H,
+
+    L4 the fourth-order central ∇·(k∇T) where k is constant over the stencil, (L4 − L2) T = −k δ⁴T/(12h²) per
+    axis (the one-sided rows beside fixed walls, the mirror at insulating ones, no correction where k varies or
+    beside a nonzero-flux wall: :func:`warpmic._kernels.thermal_kernels.correction_kernel`). At a steady state
+    (T¹ = T⁰) it solves L4 T = −H: fourth order in space, still O(Δt) (θ = 1) or O(Δt²) (θ = ½) in time. The
+    steady solve (``dt`` None) iterates the correction to that fixed point (up to ``correction_sweeps``
+    solves; the sweep's change of T contracts by about ⅓ each). Stability, per Fourier mode with
+    s_d = sin²(ξ_d h_d/2) ∈ [0, 1], a_d = kΔt/(ρc h_d²): L2 → −4 Σ a_d s_d, L4 − L2 → −(4/3) Σ a_d s_d²,
+
+        G = (1 − 4(1−θ) Σ a_d s_d − (4/3) Σ a_d s_d²) / (1 + 4θ Σ a_d s_d),
+
+    always ≤ 1; for θ = 1, G ≥ −1 ⟺ 2 + 4 Σ a_d s_d (1 − s_d/3) ≥ 0, true for every Δt (the shortest wave:
+    (1 − 4a/3)/(1 + 4a) → −⅓); for θ = ½ (Crank–Nicolson), G ≥ −1 ⟺ (4/3) Σ a_d s_d² ≤ 2: stable only for
+    Σ_d a_d ≤ 3/2 (tests/test_thermal_fourth_order.py measures both on the shortest wave).
     """
 
     def __init__(self, grid: Grid, *, bc: Mapping | None = None, scheme: str = "backward_euler",
                  rtol: float = 1e-10, atol: float = 0.0, max_iterations: int | None = None,
-                 check_every: int = 10) -> None:
+                 check_every: int = 10, diffusion_order: int = 2, correction_sweeps: int = 100,
+                 fixed_wall_rows: str = "one_sided") -> None:
+        if isinstance(diffusion_order, bool) or diffusion_order not in (2, 4):
+            raise ValueError(f"diffusion_order must be 2 or 4, got {diffusion_order!r}")
         if scheme not in SCHEMES:
             raise ValueError(f"unknown thermal scheme {scheme!r}: expected one of {sorted(SCHEMES)}")
         if not (rtol >= 0.0 and atol >= 0.0 and rtol + atol > 0.0):
@@ -181,6 +203,13 @@ class ThermalSolver:
         self._tol2 = wp.zeros(1, dtype=wp.float64, device=dev)
         self._dt = wp.zeros(1, dtype=scalar, device=dev)
         self._properties: dict[str, wp.array] = {}
+        if fixed_wall_rows not in ("one_sided", "second_order"):
+            raise ValueError(f"fixed_wall_rows must be 'one_sided' or 'second_order', got {fixed_wall_rows!r}")
+        self.fixed_wall_rows = fixed_wall_rows
+        self.diffusion_order = int(diffusion_order)
+        self.correction_sweeps = max(1, int(correction_sweeps))
+        if self.diffusion_order == 4:
+            self._setup_fourth_order(shape)
         self.parallel = None  # a decomposed grid (issue 14): the CG's halo exchanges and reductions over the ranks
         if grid.decomposition is not None and grid.decomposition.distributed:
             from .parallel.thermal import BlockThermal
@@ -188,6 +217,28 @@ class ThermalSolver:
             self.parallel = BlockThermal(self, max_iterations=max_iterations)
 
     # ------------------------------------------------------------------ setup
+    def _setup_fourth_order(self, shape) -> None:
+        """``diffusion_order=4``: the wall kinds per axis end and the corrected-source buffer."""
+        grid = self.grid
+        if grid.decomposition is not None:
+            raise ValueError("diffusion_order=4 is not supported on a decomposed grid (its stencil reaches two "
+                             "nodes, the halo is one); use diffusion_order=2")
+        if min(shape) < 6:
+            raise ValueError(f"diffusion_order=4 needs at least 6 nodes (5 cells) on every axis, the grid has "
+                             f"{tuple(shape)} nodes")
+        kinds = []
+        for pair in SIDES[: grid.dim]:
+            ends = []
+            for side in pair:
+                kind, value = self.bc[side]
+                fixed = K.WALL_FIXED if self.fixed_wall_rows == "one_sided" else K.WALL_FIXED_PLAIN
+                ends.append(fixed if kind == "temperature" else K.WALL_MIRROR if value == 0.0 else K.WALL_FLUX)
+            kinds.append(ends)
+        _, veci, _, _, _ = _types(grid)
+        self._wall_lo = veci(*[e[0] for e in kinds])
+        self._wall_hi = veci(*[e[1] for e in kinds])
+        self._corrected = wp.zeros(self.size, dtype=grid.scalar, device=grid.device)
+
     def _boundary_arrays(self, shape, walls=None):
         """(fixed mask, fixed values, wall flux source −q w/(s_d h_d)) on the nodes, numpy. ``walls``: per
         axis (lower, upper), whether that end of the array is a wall of the box (default: both; a rank's
@@ -252,6 +303,21 @@ class ThermalSolver:
         return self._dt, 0
 
     # ------------------------------------------------------------------ operator and solve
+    def correction(self, temperature: GridField, *, conductivity=1.0, heat_source=0.0,
+                   out: wp.array | None = None) -> wp.array:
+        """``diffusion_order=4``'s source H + (L4 − L2) T [W/m³] at the nodes (flat; H at fixed nodes),
+        from ``temperature`` (module doc of :func:`~warpmic._kernels.thermal_kernels.correction_kernel`)."""
+        grid = self.grid
+        if self.diffusion_order != 4:
+            raise ValueError("correction() belongs to diffusion_order=4")
+        k = self._property("conductivity", conductivity)
+        source = self._property("heat_source", heat_source)
+        out = self._corrected if out is None else out
+        wp.launch(K.correction_kernel(grid.dim, grid.scalar), dim=self.size,
+                  inputs=[temperature.data.flatten(), k, self.fixed, self._wall_lo, self._wall_hi, self.geometry,
+                          source, out], device=grid.device)
+        return out
+
     def apply(self, x: GridField, dt=None, *, density_heat_capacity=1.0, conductivity=1.0) -> GridField:
         """A x of the θ-scheme (identity rows at fixed-temperature nodes), for tests."""
         grid = self.grid
@@ -276,11 +342,37 @@ class ThermalSolver:
         grid = self.grid
         if temperature.grid is not grid or temperature.at != "nodes":
             raise ValueError("temperature must be a field at 'nodes' on the solver's grid")
-        cg = K.cg_kernels(grid.dim, grid.scalar)
         rhocp = self._property("density_heat_capacity", density_heat_capacity)
         k = self._property("conductivity", conductivity)
         source = self._property("heat_source", heat_source)
         dt_arr, steady = self._rate(dt)
+        if self.diffusion_order == 2:
+            return self._solve(temperature, dt_arr, steady, rhocp, k, source, out, guess)
+        corrected = self.correction(temperature, conductivity=k, heat_source=source)
+        solution = self._solve(temperature, dt_arr, steady, rhocp, k, corrected, out, guess)
+        if not steady:
+            return solution
+        # the steady equation: sweep the correction to its fixed point L4 T = −H (class doc)
+        out = solution.temperature
+        previous = wp.clone(out.data)
+        iterations = solution.iterations
+        for sweep in range(1, self.correction_sweeps + 1):
+            self.correction(out, conductivity=k, heat_source=source, out=corrected)
+            solution = self._solve(out, dt_arr, steady, rhocp, k, corrected, out, None)
+            iterations += solution.iterations
+            now = out.data.numpy()
+            change = float(np.max(np.abs(now - previous.numpy())))
+            if change <= max(self.rtol, 1e-14) * max(float(np.max(np.abs(now))), 1e-300):
+                return ThermalSolution(out, iterations, solution.residuals)
+            wp.copy(previous, out.data)
+        raise ThermalError(f"the steady fourth-order correction did not settle in {self.correction_sweeps} sweeps "
+                           f"(last change of T {change:.3e})", solution.residuals, iterations)
+
+    def _solve(self, temperature: GridField, dt_arr: wp.array, steady: int, rhocp: wp.array, k: wp.array,
+               source: wp.array, out: GridField | None, guess: GridField | None) -> ThermalSolution:
+        """The CG of :meth:`solve` with the nodal arrays ready."""
+        grid = self.grid
+        cg = K.cg_kernels(grid.dim, grid.scalar)
         theta = grid.scalar(self.theta)
         dev, n, g = grid.device, self.size, self.geometry
         t_old = temperature.data.flatten()

@@ -586,6 +586,95 @@ def nusselt_kernels(dim: int, scalar: type) -> NusseltKernels:
     return NusseltKernels(sums, finish)
 
 
+# the wall kinds of the fourth-order correction, per axis end (warpmic/thermal.py, ``diffusion_order=4``)
+WALL_FIXED, WALL_MIRROR, WALL_FLUX, WALL_FIXED_PLAIN = 0, 1, 2, 3
+
+
+@functools.cache
+def correction_kernel(dim: int, scalar: type):
+    """The deferred correction of ``diffusion_order=4`` (warpmic/thermal.py): at each free node
+
+        out_n = source_n + Σ_d c_d,     c_d = k_n (L4_d − L2_d) T / h_d²    [W/m³]
+
+    per axis d, with L2_d = T₋₁ − 2T₀ + T₁ and L4_d = (−T₋₂ + 16T₋₁ − 30T₀ + 16T₁ − T₂)/12, so in the interior
+    c_d = −k δ⁴T / (12 h²), δ⁴T = T₋₂ − 4T₋₁ + 6T₀ − 4T₁ + T₂ (= −k h² ∂⁴T/12 + O(h⁴)).
+    ``lo``/``hi``: the kind of each axis end, WALL_FIXED (fixed temperature: the node next to the wall, index 1
+    or n−2, takes the one-sided L4 = (10T_w − 15T₁ − 4T₂ + 14T₃ − 6T₄ + T₅)/12, exact for polynomials of
+    degree 5), WALL_MIRROR (insulating: the ghosts T₋ₖ = T_k, exact for an even field; a zero-flux wall's
+    field has ∂T = 0 but not ∂³T = 0, which leaves an O(h) error of the correction in the two rows beside
+    that wall), WALL_FLUX (a fixed flux q ≠ 0: the field is not even, the mirror would add O(q/h), so c_d = 0
+    in the rows whose stencil reaches past that wall), WALL_FIXED_PLAIN (fixed temperature, no correction in the
+    row beside the wall: its O(h²) truncation error there adds only O(h⁴) to the steady T, the discrete Green's
+    function of a wall-adjacent source being O(h²); the row two from the wall takes the central stencil, which
+    reads the wall node). Where k differs anywhere in an axis stencil, c_d = 0
+    there (the scheme stays second order in that axis at that node). At least 6 nodes on every axis (checked
+    by the host; indices clamped anyway). Fixed nodes: out = source.
+    """
+    _, veci, _, _, _ = types(dim, scalar)
+    Geometry = geometry_type(dim, scalar)
+    unravel, _, _, _ = operator_funcs(dim, scalar)
+    zero = scalar(0.0)
+    two = scalar(2.0)
+    twelfth = scalar(1.0 / 12.0)
+    one_sided = wp.types.vector(length=6, dtype=scalar)
+    central = wp.types.vector(length=5, dtype=scalar)
+
+    @wp.func
+    def mirror(j: int, count: int) -> int:
+        if j < 0:
+            return wp.min(-j, count - 1)
+        if j > count - 1:
+            return wp.max(2 * (count - 1) - j, 0)
+        return j
+
+    @wp.kernel(module="unique", enable_backward=False)
+    def correct(t: wp.array(dtype=scalar), k: wp.array(dtype=scalar), fixed: wp.array(dtype=wp.int32),
+                lo: veci, hi: veci, g: Geometry, source: wp.array(dtype=scalar), out: wp.array(dtype=scalar)):
+        n = wp.tid()
+        total = source[n]
+        if fixed[n] == 0:
+            idx = unravel(n, g)
+            kn = k[n]
+            wall = one_sided(scalar(10.0), scalar(-15.0), scalar(-4.0), scalar(14.0), scalar(-6.0), scalar(1.0))
+            inner = central(scalar(-1.0), scalar(4.0), scalar(-6.0), scalar(4.0), scalar(-1.0))
+            for d in range(wp.static(dim)):
+                i = idx[d]
+                count = g.n[d]
+                s = g.stride[d]
+                first = n - i * s  # the axis' first node
+                c = zero
+                usable = True
+                if (i < 2 and lo[d] == WALL_FLUX) or (i > count - 3 and hi[d] == WALL_FLUX):
+                    usable = False
+                if (i == 1 and lo[d] == WALL_FIXED_PLAIN) or (i == count - 2 and hi[d] == WALL_FIXED_PLAIN):
+                    usable = False
+                if usable and i == 1 and lo[d] == WALL_FIXED:  # the wall node, then five inward
+                    for q in range(6):
+                        m = first + wp.min(q, count - 1) * s
+                        if k[m] != kn:
+                            usable = False
+                        c += wall[q] * twelfth * t[m]
+                    c -= t[n - s] - two * t[n] + t[n + s]
+                elif usable and i == count - 2 and hi[d] == WALL_FIXED:
+                    for q in range(6):
+                        m = first + wp.max(count - 1 - q, 0) * s
+                        if k[m] != kn:
+                            usable = False
+                        c += wall[q] * twelfth * t[m]
+                    c -= t[n - s] - two * t[n] + t[n + s]
+                elif usable:
+                    for q in range(5):
+                        m = first + mirror(i + q - 2, count) * s
+                        if k[m] != kn:
+                            usable = False
+                        c += inner[q] * twelfth * t[m]
+                if usable:
+                    total += kn * c * g.inv_h2[d]
+        out[n] = total
+
+    return correct
+
+
 for _scalar in SCALARS:
     field_kernels(_scalar)
     marker_physics_kernels(_scalar)
@@ -594,3 +683,4 @@ for _scalar in SCALARS:
         subgrid_kernel(_dim, _scalar)
         nusselt_kernels(_dim, _scalar)
         heating_kernels(_dim, _scalar)
+        correction_kernel(_dim, _scalar)
