@@ -8,8 +8,9 @@ puts T there, so fixed-temperature walls are node values and need no ghost nodes
 and conservative: the flux between two nodes uses the conductivity of the face between them, the
 harmonic mean of the two nodal k (see :mod:`warpmic._kernels.thermal_kernels` for the stencil).
 Time stepping is implicit, backward Euler (θ = 1, O(Δt)) or Crank–Nicolson (θ = ½, O(Δt²)); the
-matrix-free operator is solved by Jacobi-preconditioned CG on the device, convergence checked on
-the device and read every ``check_every`` iterations; no convergence raises :class:`ThermalError`
+matrix-free operator is solved by Jacobi-preconditioned CG on the device (``diffusion_order=4``: a
+fourth-order ∇·(k∇T) by deferred correction, an explicit source on the same operator, :class:`ThermalSolver`),
+convergence checked on the device and read every ``check_every`` iterations; no convergence raises :class:`ThermalError`
 with the residual history, like :class:`~warpmic.StokesError`.
 
 Boundary conditions per side (``left``/``right`` normal to x, ``bottom``/``top`` y, ``back``/``front``
@@ -160,6 +161,10 @@ class ThermalSolver:
     always ≤ 1; for θ = 1, G ≥ −1 ⟺ 2 + 4 Σ a_d s_d (1 − s_d/3) ≥ 0, true for every Δt (the shortest wave:
     (1 − 4a/3)/(1 + 4a) → −⅓); for θ = ½ (Crank–Nicolson), G ≥ −1 ⟺ (4/3) Σ a_d s_d² ≤ 2: stable only for
     Σ_d a_d ≤ 3/2 (tests/test_thermal_fourth_order.py measures both on the shortest wave).
+    ``fixed_wall_rows``: the row beside a fixed-temperature wall, ``"one_sided"`` (default; the one-sided L4 of
+    T_w … T₅) or ``"second_order"`` (no correction there: L2's O(h²) truncation error in that one row adds only
+    O(h⁴) to T, so the order stays 4; the implied wall flux then leans on T₁–T₃ instead of T₂–T₅). Both are
+    conservative in the interior only: the wall flux the scheme implies is no longer the two-point (T_w − T₁)/h.
     """
 
     def __init__(self, grid: Grid, *, bc: Mapping | None = None, scheme: str = "backward_euler",
@@ -485,7 +490,8 @@ class TemperatureCycle:
     ``markers[field]`` holds T; ``materials`` give ρ (ρ0), c_p, k, H (default 0), α and the
     reference temperature T0 (Boussinesq). ``bc``: the thermal walls (:func:`temperature_boundaries`);
     ``transfer``: ``"subgrid"`` (default), ``"increments"`` or ``"values"``; ``subgrid_diffusion``: d;
-    ``scheme``, ``rtol``, ``atol``, ``max_iterations``, ``check_every``: :class:`ThermalSolver`.
+    ``scheme``, ``rtol``, ``atol``, ``max_iterations``, ``check_every``, ``diffusion_order``,
+    ``fixed_wall_rows``: :class:`ThermalSolver`.
     ``counters``: a dict that receives the 1-element float64 device arrays ``nusselt``,
     ``nusselt_bottom``, ``mean_temperature`` (updated each step, from T¹), and with ``scatter="debiased"``
     ``scatter_correction``, max|w (S − R S)| [K] over the nodes, the step's largest T⁰ correction.
