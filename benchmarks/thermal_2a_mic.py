@@ -27,6 +27,8 @@ Variant keys of the temperature cycle (session 9): ``scatter:debiased``, ``debia
 session 10: ``viscosity_laws_at:nodes`` or ``:markers`` (η = exp(−γ T) at the viscosity locations from the grid T, or on the
 markers and averaged; :class:`warpmic.Model`); without it the scene's, ``"nodes"`` for 2a since session 10 (the runs of
 sessions 7-9 were ``"markers"``).
+Session 10 round 2: ``diffusion_order:4`` and ``fixed_wall_rows:one_sided|second_order`` (the grid solve's fourth-order
+diffusion, :class:`warpmic.ThermalSolver`), also in ``--frozen`` runs.
 ``--stokes scene`` takes the scene's iterative Stokes solver instead of the direct one (for the GPU). The session-9
 GPU command (128² from the 128² fourth-order state, the plain cycle and the best session-9 options, 100 s each;
 about 4 min on an H100 with the kernels precompiled, ``benchmarks/cuda_precompile.py script`` of the same command
