@@ -531,12 +531,11 @@ class Model:
             self._density_values = self.thermal.marker_density(out=self._density_values)
         elif not self.uniform_density:
             self._density_values = materials.marker_values(markers, "density", out=self._density_values, unknown=self._unknown)
-        if self._grid_laws is not None:
-            pass  # viscosity_laws_at="nodes": the laws are evaluated on the grid by the scatter_viscosity stage
-        elif self.rheology is not None:
+        # viscosity_laws_at="nodes": the laws are evaluated on the grid by the scatter_viscosity stage instead
+        if self._grid_laws is None and self.rheology is not None:
             self._viscosity_values = self.rheology.marker_viscosity(
                 self._marker_temperature(), self._marker_pressure(self.pressure), out=self._viscosity_values, moved=True)
-        elif not self.uniform_viscosity:
+        elif self._grid_laws is None and not self.uniform_viscosity:
             self._viscosity_values = materials.marker_values(markers, "viscosity", out=self._viscosity_values, unknown=self._unknown)
         if self._checked_material is not markers.material:
             # ids only change when the material array is replaced (set_material, removal), so one

@@ -477,6 +477,7 @@ class GridLawViscosity:
         self._fractions: dict[str, wp.array] = {}
         self._fraction_fields: dict[str, GridField] = {}
         self._no_fractions = wp.zeros((1, 1), dtype=grid.scalar, device=device)
+        self._unknown = wp.zeros(3, dtype=wp.int32, device=device)
 
     def fractions(self, markers, at: str) -> wp.array:
         """f_c at the nodes of ``at`` as an (materials, nodes) array: the arithmetic scatter of each material's
@@ -490,7 +491,7 @@ class GridLawViscosity:
         if fractions is None:
             fractions = self._fractions[at] = wp.zeros((len(self.materials), size), dtype=grid.scalar, device=grid.device)
         indicator = markers._scratch("_material_indicator", grid.scalar, markers.count)
-        unknown = wp.zeros(3, dtype=wp.int32, device=grid.device)  # ids outside the table: the model counts them
+        unknown = self._unknown  # ids outside the table: the model counts them (not read here)
         flat = fractions.flatten()
         for c, table in enumerate(self._indicators):
             if markers.count:
