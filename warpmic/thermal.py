@@ -618,6 +618,13 @@ class TemperatureCycle:
                                                          t["expansion"], t["reference"], out], device=grid.device)
         return out
 
+    def _nodal_scratch(self, name: str) -> GridField:
+        """The cycle's own nodal field ``name``, made on first use and kept (its values are the last step's)."""
+        field = self._nodal.get(name)
+        if field is None:
+            field = self._nodal[name] = GridField(self.grid, "nodes")
+        return field
+
     def _nodal_field(self, name: str, values, *, weights: GridField | None = None) -> GridField:
         """Scatter marker ``values`` to the nodes; with ``weights`` (Σwρc at the nodes) the ρc-weighted
         mean Σ w ρc B / Σ w ρc, from the scatter of ρc B."""
@@ -666,7 +673,7 @@ class TemperatureCycle:
             raise ValueError("shear/adiabatic heating needs the step's velocity, viscosity and gravity: "
                              "TemperatureCycle.step(dt, velocity=..., viscosity=..., gravity=...)")
         grid = self.grid
-        heat = self._nodal.setdefault("heat", GridField(grid, "nodes"))
+        heat = self._nodal_scratch("heat")
         if isinstance(base, GridField):
             wp.copy(heat.data, base.data)
         else:
@@ -709,7 +716,7 @@ class TemperatureCycle:
         the Stokes solve takes it) and ``gravity``: the flow of the step, read only by shear and
         adiabatic heating."""
         markers = self.markers
-        old = self.start(self._nodal.setdefault("old", GridField(self.grid, "nodes")))
+        old = self.start(self._nodal_scratch("old"))
         p = self._properties
         heat = self._heat(old, velocity, viscosity, gravity)
         solution = self.solver.solve(old, dt, density_heat_capacity=p["rhocp"], conductivity=p["conductivity"],
@@ -734,7 +741,7 @@ class TemperatureCycle:
         if markers.count:
             wp.launch(transfer_kernels(grid.dim, grid.scalar).gather, dim=markers.count, device=grid.device,
                       inputs=[lattice(grid, "nodes"), markers.positions, start.data, start.data, SET, at_markers])
-        smoothed = self._nodal.setdefault("round_trip", GridField(grid, "nodes"))
+        smoothed = self._nodal_scratch("round_trip")
         wp.copy(smoothed.data, start.data)  # a node no marker reaches keeps T⁰: no correction there
         weights = None if self._uniform["rhocp"] else self._properties["rhocp"]
         smoothed = self._nodal_field("round_trip", at_markers, weights=weights)
@@ -759,7 +766,7 @@ class TemperatureCycle:
         weights = None if self._uniform["rhocp"] else self._properties["rhocp"]
         delta_nodes = self._nodal_field("delta", delta, weights=weights)
         # T⁰ + δT_n: what the gather subtracts, so that the markers get T¹ − T⁰ − δT_n
-        shifted = self._nodal.setdefault("shifted", GridField(grid, "nodes"))
+        shifted = self._nodal_scratch("shifted")
         wp.launch(K.field_kernels(grid.scalar).axpy, dim=self.solver.size,
                   inputs=[old.data.flatten(), delta_nodes.data.flatten(), shifted.data.flatten()], device=grid.device)
         if self.wall_relaxation:  # no −δT_n at the fixed nodes: the relaxation toward the wall value stays
