@@ -699,9 +699,10 @@ class MultigridPreconditioner:
             from .galerkin import GalerkinHierarchy
 
             rt0 = self.coarse == "galerkin_rt0"
+            # the patterns; refresh() computes the values
             self._galerkin = GalerkinHierarchy(self.levels, prolongation="rt0" if rt0 else "multilinear")
             for level in self.levels[1:]:
-                level.rt0 = rt0  # the V-cycle's transfers are the products' P  # the patterns; refresh() computes the values
+                level.rt0 = rt0  # the V-cycle's transfers are the products' P
             for level, matrix in zip(self.levels[1:], self._galerkin.matrices[1:]):
                 level.matrix = matrix
                 level.fused = False  # (the fused sweeps are the stencil's)
