@@ -88,12 +88,15 @@ def parse_options(text: str) -> dict:
 
 def build(scene, cells: int, start, options: dict, *, device: str, per_cell: int, stokes: str = "direct"):
     keys = ("transfer", "subgrid_diffusion", "scatter", "debias_weight", "wall_relaxation", "diffusion_order",
-            "fixed_wall_rows")
+            "fixed_wall_rows", "correction_from")
     thermal = {k: options[k] for k in keys if k in options} or None
-    return scene.build("2a", cells, device=device, per_cell=options.get("per_cell", per_cell), courant=options.get("courant", scene.COURANT),
-                       stokes={"method": "direct"} if stokes == "direct" else None, thermal=thermal, initial=start,
-                       viscosity_average=options.get("viscosity_average"),
-                       viscosity_laws_at=options.get("viscosity_laws_at"))
+    model = scene.build("2a", cells, device=device, per_cell=options.get("per_cell", per_cell), courant=options.get("courant", scene.COURANT),
+                        stokes={"method": "direct"} if stokes == "direct" else None, thermal=thermal, initial=start,
+                        viscosity_average=options.get("viscosity_average"),
+                        viscosity_laws_at=options.get("viscosity_laws_at"))
+    if "velocity_interpolation" in options:  # the marker advection's sampling of v (warpmic.Model's option)
+        model.velocity_interpolation = options["velocity_interpolation"]
+    return model
 
 
 def wall_nusselt(T: np.ndarray, h: float) -> dict:
@@ -146,9 +149,39 @@ def sample(scene, model, before: np.ndarray) -> dict:
             if "scatter_correction" in model.counters else 0.0}
 
 
+def state_path(save_state: str | None, name: str, several: bool) -> str | None:
+    """Where a variant's end state goes: ``save_state`` itself, or ``<stem>_<name>.npz`` when several variants run."""
+    if not save_state or not several:
+        return save_state
+    path = Path(save_state)
+    return str(path.with_name(f"{path.stem}_{name}{path.suffix}"))
+
+
+def resume(model, resume_file: str) -> None:
+    """Put ``model`` (built for the run's options) in the saved state of ``resume_file`` (a ``--save-state`` file:
+    markers with their T, the nodal T, v, P, η, the clock): the run goes on from that MIC state, not from an
+    Eulerian one. Options that change the marker count (``per_cell``) are overruled by the saved markers."""
+    from warpmic import checkpoint
+
+    saved = checkpoint.load(resume_file)
+    if list(saved.meta["grid"]["cells"]) != list(model.grid.cells):
+        raise ValueError(f"--resume-file {resume_file!r} is a {saved.meta['grid']['cells']} state, the run is "
+                         f"{list(model.grid.cells)}")
+    model.restore({"meta": saved.meta["state"], "arrays": saved.arrays})
+
+
 def run(scene, cells: int, start, options: dict, *, device: str, per_cell: int, steps: int, log_every: int,
-        max_seconds: float, name: str, stokes: str = "direct") -> dict:
+        max_seconds: float, name: str, stokes: str = "direct", save_state: str | None = None,
+        resume_file: str | None = None) -> dict:
+    """Step one variant (module doc), logging every ``log_every`` steps; ``resume_file``: start from that saved
+    MIC state (:func:`resume`) instead of ``start``; ``save_state``: write the model's state there at every log
+    (:func:`warpmic.checkpoint.save`; the last one is the run's end state)."""
+    from warpmic import checkpoint
+
     model = build(scene, cells, start, options, device=device, per_cell=per_cell, stokes=stokes)
+    if resume_file:
+        resume(model, resume_file)
+    t_start = model.time
     ref = scene.CASES["2a"]
     log, acc, wall = [], [], time.perf_counter()
     for step in range(1, steps + 1):
@@ -156,7 +189,7 @@ def run(scene, cells: int, start, options: dict, *, device: str, per_cell: int, 
         model.step()
         acc.append(sample(scene, model, before))
         if step % log_every == 0 or step == steps or time.perf_counter() - wall > max_seconds:
-            row = {"step": step, "t": model.time, "seconds": time.perf_counter() - wall}
+            row = {"step": step, "t": model.time, "t_run": model.time - t_start, "seconds": time.perf_counter() - wall}
             for key in acc[0]:
                 vals = [a[key] for a in acc]
                 row[key] = (min(vals) if key.endswith("_min") else max(vals) if key.endswith("_max")
@@ -171,10 +204,13 @@ def run(scene, cells: int, start, options: dict, *, device: str, per_cell: int, 
                   f"T_m [{row['marker_T_min']:.3f}, {row['marker_T_max']:.3f}], sub {row['marker_minus_nodal_rms']:.4f}, "
                   f"cell markers [{row['cell_markers_min']}, {row['cell_markers_max']}], "
                   f"T⁰ correction {row['scatter_correction_max']:.2e}, {row['seconds']:.0f} s", flush=True)
+            if save_state:
+                checkpoint.save(save_state, model)
             if time.perf_counter() - wall > max_seconds:
                 break
     return {"variant": name, "cells": cells, "options": options, "seconds_per_step": log[-1]["seconds"] / log[-1]["step"],
-            "log": log}
+            "resumed_from": Path(resume_file).name if resume_file else None, "resumed_at": t_start,
+            "saved_state": Path(save_state).name if save_state else None, "log": log}
 
 
 def scatter_bias(scene, start_file: str, *, device: str, per_cell: int, interpolation: str = "linear",
@@ -264,10 +300,14 @@ def frozen_velocity(scene, start_file: str, options: dict, *, device: str, per_c
     fluid = wm.Material("fluid", density=1.0, viscosity=1.0, thermal_conductivity=1.0, heat_capacity=1.0,
                         thermal_expansion=1.0, reference_temperature=0.0)
     keys = ("transfer", "subgrid_diffusion", "scatter", "debias_weight", "wall_relaxation", "diffusion_order",
-            "fixed_wall_rows")
+            "fixed_wall_rows", "correction_from")
     model = wm.Model(grid, markers, wm.Materials([fluid]), velocity=velocity, temperature_bc=scene.WALLS,
                      courant=float(options.get("courant", scene.COURANT)),
+                     velocity_interpolation=options.get("velocity_interpolation", "linear"),
                      thermal={k: options[k] for k in keys if k in options} or None)
+    if options.get("marker_velocity") == "spline":  # the markers move through the bicubic spline of v instead
+        stage = spline_advection(model, faces, h)
+        model._stages = [(n, stage if n == "advect" else f) for n, f in model._stages]
     log, acc, wall = [], [], time.perf_counter()
     for step in range(1, steps + 1):
         model.step()
@@ -287,6 +327,37 @@ def frozen_velocity(scene, start_file: str, options: dict, *, device: str, per_c
                   f"({eulerian.T.mean():.4f}), {row['seconds']:.0f} s", flush=True)
     return {"variant": name, "cells": cells, "options": options, "saved": saved,
             "saved_mean_temperature": float(eulerian.T.mean()), "log": log}
+
+
+def spline_advection(model, faces: list[np.ndarray], h: float):
+    """A stage for a frozen run (:func:`frozen_velocity`, ``marker_velocity:spline``): RK4 of the markers through
+    the bicubic spline of the frozen face velocities (each component's free-slip mirror ghosts beyond the walls,
+    v even about them, so the spline has ∂v_t/∂n ≈ 0 there), positions clamped into the box; instead of the
+    library's bilinear staggered sampling. A host stage (numpy/scipy), a probe of how much the marker velocity's
+    O(h²) interpolation error moves the wall Nu, not a library scheme."""
+    from scipy.interpolate import RectBivariateSpline
+
+    n = faces[0].shape[0] - 1
+    nodes = np.linspace(0.0, 1.0, n + 1)
+    centres = np.r_[-0.5 * h, (np.arange(n) + 0.5) * h, 1.0 + 0.5 * h]
+    vx = np.concatenate([faces[0][:, :1], faces[0], faces[0][:, -1:]], axis=1)  # mirror in y about the walls
+    vy = np.concatenate([faces[1][:1, :], faces[1], faces[1][-1:, :]], axis=0)  # mirror in x
+    sx, sy = RectBivariateSpline(nodes, centres, vx, kx=3, ky=3), RectBivariateSpline(centres, nodes, vy, kx=3, ky=3)
+
+    def v(p):
+        return np.stack([sx.ev(p[:, 0], p[:, 1]), sy.ev(p[:, 0], p[:, 1])], axis=1)
+
+    def stage():
+        dt = float(model._dt.numpy()[0])
+        p = model.markers.positions.numpy()
+        k1 = v(p)
+        k2 = v(np.clip(p + 0.5 * dt * k1, 0.0, 1.0))
+        k3 = v(np.clip(p + 0.5 * dt * k2, 0.0, 1.0))
+        k4 = v(np.clip(p + dt * k3, 0.0, 1.0))
+        new = np.clip(p + dt / 6.0 * (k1 + 2 * k2 + 2 * k3 + k4), 0.0, 1.0)
+        model.markers.positions.assign(new.astype(p.dtype))
+
+    return stage
 
 
 def steady_mixed_orders(start_file: str, orders=((4, 4), (4, 2), (2, 2), (2, 4))) -> list[dict]:
@@ -389,6 +460,10 @@ def main(argv=None) -> dict:
                    help="instead of runs: η at the viscosity locations against the law at this saved state's T (repeatable)")
     p.add_argument("--frozen", action="store_true",
                    help="instead of coupled runs: the variants with v frozen to --start-file's Eulerian flow (its grid)")
+    p.add_argument("--save-state", default=None, metavar="FILE.npz",
+                   help="write each run's state there at every log (FILE_<variant>.npz when several variants run)")
+    p.add_argument("--resume-file", default=None, metavar="FILE.npz",
+                   help="start every variant from this --save-state file (the MIC state) instead of --start-file")
     p.add_argument("--tag", default="")
     p.add_argument("--results", default=str(Path(__file__).resolve().parent / "results"))
     args = p.parse_args(argv)
@@ -443,14 +518,16 @@ def main(argv=None) -> dict:
         return {"meta": meta, "steady_mixed_orders": rows, "runs": runs}
     start = field_from_file(args.start_file) if args.start_file else None
     meta = metadata(args.device)
-    meta.update(case="2a", start=Path(args.start_file).name if args.start_file else "published T0",
+    meta.update(case="2a", start=Path(args.resume_file).name if args.resume_file else
+                Path(args.start_file).name if args.start_file else "published T0",
                 markers_per_cell=args.per_cell ** 2, stokes=args.stokes, dtype="float64",
                 note="means over each log interval; *_min / *_max the extremes over it")
     runs = []
     for name, _, text in variants:
         runs.append(run(scene, args.cells, start, parse_options(text), device=args.device, per_cell=args.per_cell,
                         steps=args.steps, log_every=args.log_every, max_seconds=args.max_seconds, name=name,
-                        stokes=args.stokes))
+                        stokes=args.stokes, save_state=state_path(args.save_state, name, len(variants) > 1),
+                        resume_file=args.resume_file))
         stem = Path(args.results) / f"thermal_2a_mic_probe_{device_tag(meta)}_float64_{meta['date'][:10]}{args.tag}"
         write_json(str(stem) + ".json", {"meta": meta, "runs": runs})
     return {"meta": meta, "runs": runs}

@@ -209,3 +209,41 @@ def test_model_option_passes_through(device):
         assert (diff < 1e-9) == (order == 4), (order, diff)
     with pytest.raises(ValueError, match="diffusion_order"):
         build(6)
+
+
+def test_correction_from_previous_solution(device):
+    """``correction_from="previous"``: the explicit (L4 − L2) T is taken from the last step's nodal T¹ (walls
+    imposed), not from this step's marker scatter T⁰. With the last T = y⁴ (fixed walls T(0) = 0, T(1) = 1: y⁴'s own
+    values, the one-sided rows exact for degree ≤ 5) the correction is −2 k h² at every free node (hand value), so
+    the step's T¹ is the order-2 solve of its T⁰ with the constant source H = −2 h² (k = ρc = 1). Garbage in the
+    last T's wall nodes must not matter (they are imposed). Catches the option reading T⁰ (the "start" result,
+    checked to differ), the wrong field, a missing wall imposition; order 2 with the option raises."""
+    bc = {"bottom": 0.0, "top": 1.0}
+
+    def build(source, order=4):
+        grid = wm.Grid(cells=(8, 8), extent=(1.0, 1.0), device=device, dtype=np.float64)
+        markers = wm.Markers.fill(grid, per_cell=4, seed=2)
+        p = markers.positions.numpy()
+        markers.add_field("T", p[:, 1] + 0.1 * np.sin(np.pi * p[:, 1]) * np.cos(np.pi * p[:, 0]))
+        mats = wm.Materials([wm.Material("m", density=1.0, viscosity=1.0, thermal_conductivity=1.0, heat_capacity=1.0)])
+        return wm.Model(grid, markers, mats, velocity=lambda x, y: (0 * x, 0 * y), max_dt=0.004, temperature_bc=bc,
+                        thermal={"diffusion_order": order, "correction_from": source})
+    model = build("previous")
+    _, y = _nodes(8)
+    last = y**4
+    last[:, [0, -1]] = 5.0  # the wall nodes: imposed before the correction reads them
+    model.thermal.temperature.data.assign(last)
+    model.step()
+    old = model.thermal._nodal["old"]
+    dt = float(model._dt.numpy()[0])
+    h = 1.0 / 8
+    expect = ThermalSolver(model.grid, bc=bc).solve(old, dt, heat_source=-2.0 * h**2).temperature.numpy()
+    np.testing.assert_allclose(model.temperature.numpy(), expect, rtol=0, atol=1e-9)
+    start = build("start")
+    start.thermal.temperature.data.assign(last)
+    start.step()
+    assert np.abs(start.temperature.numpy() - expect).max() > 1e-4  # T⁰'s own correction: a different T¹
+    with pytest.raises(ValueError, match="correction_from"):
+        build("previous", order=2)
+    with pytest.raises(ValueError, match="correction_from"):
+        build("later")

@@ -104,7 +104,8 @@ class Model:
     (:class:`~warpmic.FrankKamenetskii`, :class:`~warpmic.Arrhenius`) is evaluated on the markers.
     ``thermal``: options of :class:`~warpmic.thermal.TemperatureCycle` (``transfer``,
     ``subgrid_diffusion``, ``scatter`` (``"plain"`` or ``"debiased"`` T⁰, with ``debias_weight``),
-    ``wall_relaxation``, ``scheme``, ``diffusion_order`` (2 or 4, :class:`~warpmic.ThermalSolver`), ``rtol``, ...,
+    ``wall_relaxation``, ``scheme``, ``diffusion_order`` (2 or 4, :class:`~warpmic.ThermalSolver`), ``correction_from``
+    (``"start"`` or ``"previous"``, the T of order 4's explicit part), ``rtol``, ...,
     ``shear_heating`` and ``adiabatic_heating``: add
     2η ε̇'_ij ε̇'_ij and α ρ0 T (v·g) to H from the step's flow, :mod:`warpmic.heating`).
 

@@ -74,6 +74,7 @@ __all__ = ["ThermalError", "ThermalSolver", "ThermalSolution", "TemperatureCycle
 
 SCHEMES = {"backward_euler": 1.0, "crank_nicolson": 0.5}
 TRANSFERS = ("values", "increments", "subgrid")
+CORRECTION_SOURCES = ("start", "previous")  # TemperatureCycle(correction_from=...): the T of the explicit (L4 − L2) T
 SCATTERS = ("plain", "debiased")
 
 
@@ -337,12 +338,16 @@ class ThermalSolver:
         return out
 
     def solve(self, temperature: GridField, dt=None, *, density_heat_capacity=1.0, conductivity=1.0,
-              heat_source=0.0, out: GridField | None = None, guess: GridField | None = None) -> ThermalSolution:
+              heat_source=0.0, out: GridField | None = None, guess: GridField | None = None,
+              correction_source: GridField | None = None) -> ThermalSolution:
         """T¹ from T⁰ = ``temperature`` over ``dt`` [s] (a number, a 1-element device array, or None /
         inf for the steady equation ∇·(k∇T) + H = 0).
 
         ``density_heat_capacity`` ρc_p [J/(m³ K)], ``conductivity`` k [W/(m K)], ``heat_source`` H
         [W/m³]: numbers or fields at ``"nodes"``. ``out``: the field to write (may be ``temperature``).
+        ``correction_source`` (``diffusion_order=4``, a time step): the T [K] the explicit (L4 − L2) T is
+        taken from instead of T⁰, e.g. the last step's solution (:class:`TemperatureCycle`'s
+        ``correction_from="previous"``); read before ``out`` is written, so it may be ``out``.
         """
         grid = self.grid
         if temperature.grid is not grid or temperature.at != "nodes":
@@ -352,8 +357,12 @@ class ThermalSolver:
         source = self._property("heat_source", heat_source)
         dt_arr, steady = self._rate(dt)
         if self.diffusion_order == 2:
+            if correction_source is not None:
+                raise ValueError("correction_source belongs to diffusion_order=4")
             return self._solve(temperature, dt_arr, steady, rhocp, k, source, out, guess)
-        corrected = self.correction(temperature, conductivity=k, heat_source=source)
+        if correction_source is not None and (correction_source.grid is not grid or correction_source.at != "nodes"):
+            raise ValueError("correction_source must be a field at 'nodes' on the solver's grid")
+        corrected = self.correction(correction_source or temperature, conductivity=k, heat_source=source)
         solution = self._solve(temperature, dt_arr, steady, rhocp, k, corrected, out, guess)
         if not steady:
             return solution
@@ -499,6 +508,16 @@ class TemperatureCycle:
     ``debias_weight`` w in T⁰ = S + w (S − R S): ½ (default) for markers that hold the field itself, 1 for
     markers that hold its bilinear interpolant (then S = R T); in [0, 1], where the marker cycle is a contraction.
     ``wall_relaxation``: keep the subgrid relaxation of the markers beside fixed-temperature walls (module doc).
+    ``correction_from`` (``diffusion_order=4``): the nodal T the explicit fourth-order part (L4 − L2) T is taken
+    from, ``"start"`` (default: this step's marker scatter T⁰) or ``"previous"`` (the last step's grid solution
+    T¹, :attr:`temperature`, with the wall values imposed): the step solves
+
+        (ρc/Δt − L2) T¹ = ρc/Δt T⁰ + (L4 − L2) T¹_prev + H,
+
+    which at a steady state (T¹ = T¹_prev) is still L4 T = −H, but whose explicit part no longer reads the
+    re-scattered markers (their smoothing beside the walls, a relative O(h²) error of δ⁴T⁰ in the boundary
+    layers, enters the source with the weights 9/12 … 1/12 of the wall rows every step). The lag is one step:
+    an O(Δt) change of an O(h²) source.
     ``shear_heating``: add H_s = 2η ε̇'_ij ε̇'_ij to H, ``adiabatic_heating``: add H_a = α ρ0 T⁰ (v·g)
     (T in kelvin; explicit, from T⁰), each from the flow and viscosity :meth:`step` is given
     (:mod:`warpmic.heating`).
@@ -507,7 +526,8 @@ class TemperatureCycle:
     def __init__(self, grid: Grid, markers, materials, *, bc: Mapping | None = None, transfer: str = "subgrid",
                  subgrid_diffusion: float = 1.0, field: str = "T", counters: dict | None = None,
                  shear_heating: bool = False, adiabatic_heating: bool = False, scatter: str = "plain",
-                 debias_weight: float = 0.5, wall_relaxation: bool = False, **solver_options) -> None:
+                 debias_weight: float = 0.5, wall_relaxation: bool = False, correction_from: str = "start",
+                 **solver_options) -> None:
         from .materials import MaterialError
 
         if transfer not in TRANSFERS:
@@ -532,6 +552,12 @@ class TemperatureCycle:
         self.wall_relaxation = bool(wall_relaxation)
         self._heating_cache: dict = {}
         self.solver = ThermalSolver(grid, bc=bc, **solver_options)
+        if correction_from not in CORRECTION_SOURCES:
+            raise ValueError(f"unknown correction_from {correction_from!r}: expected one of {CORRECTION_SOURCES}")
+        if correction_from != "start" and self.solver.diffusion_order != 4:
+            raise ValueError(f"correction_from={correction_from!r} belongs to diffusion_order=4 (the explicit "
+                             f"fourth-order part); this cycle has diffusion_order={self.solver.diffusion_order}")
+        self.correction_from = correction_from
         missing = [m.name for m in materials if m.heat_capacity is None or m.thermal_conductivity is None]
         if missing:
             raise MaterialError(f"material(s) {missing} need thermal_conductivity and heat_capacity in a scene with temperature")
@@ -719,8 +745,14 @@ class TemperatureCycle:
         old = self.start(self._nodal_scratch("old"))
         p = self._properties
         heat = self._heat(old, velocity, viscosity, gravity)
+        previous = None
+        if self.correction_from == "previous":  # the last T¹ (before the first step the marker scatter), walls imposed
+            previous = self._nodal_scratch("previous")
+            wp.copy(previous.data, self.temperature.data)
+            wp.launch(K.cg_kernels(self.grid.dim, self.grid.scalar).impose, dim=self.solver.size, device=self.grid.device,
+                      inputs=[previous.data.flatten(), self.solver.fixed, self.solver.fixed_value])
         solution = self.solver.solve(old, dt, density_heat_capacity=p["rhocp"], conductivity=p["conductivity"],
-                                     heat_source=heat, out=self.temperature)
+                                     heat_source=heat, out=self.temperature, correction_source=previous)
         self.last_solution = solution
         if self.transfer == "values":
             gather(self.temperature, markers, self.field)
