@@ -205,6 +205,7 @@ def blankenbach(args, meta) -> list[dict]:
             row["viscosity_average"] = model.viscosity_average
             row["scatter"], row["debias_weight"] = model.thermal.scatter, model.thermal.debias_weight
             row["wall_relaxation"] = model.thermal.wall_relaxation
+            row["diffusion_order"] = model.thermal.solver.diffusion_order
             row["start"] = ("published T0" if initial is None else f"the {previous.grid.cells[-1]}² run's last T"
                             if previous is not None else Path(args.start_file).name)
             row["seconds_total"] = total  # with the coarser runs this one started from

@@ -89,7 +89,7 @@ def parse_options(text: str) -> dict:
 def build(scene, cells: int, start, options: dict, *, device: str, per_cell: int, stokes: str = "direct"):
     keys = ("transfer", "subgrid_diffusion", "scatter", "debias_weight", "wall_relaxation", "diffusion_order",
             "fixed_wall_rows", "correction_from")
-    thermal = {k: options[k] for k in keys if k in options} or None
+    thermal = {k: options[k] for k in keys if k in options}  # explicit: {} is the library's cycle, not the case's
     model = scene.build("2a", cells, device=device, per_cell=options.get("per_cell", per_cell), courant=options.get("courant", scene.COURANT),
                         stokes={"method": "direct"} if stokes == "direct" else None, thermal=thermal, initial=start,
                         viscosity_average=options.get("viscosity_average"),
@@ -258,7 +258,7 @@ def viscosity_bias(scene, start_file: str, *, device: str, per_cell: int, interp
     f = RegularGridInterpolator((data["x"], data["y"]), data["T"], method=interpolation)
     cells = data["T"].shape[1] - 1
     model = scene.build("2a", cells, device=device, per_cell=per_cell, stokes={"method": "direct"},
-                        viscosity_laws_at=where,
+                        viscosity_laws_at=where, thermal={},
                         initial=lambda *p: f(np.stack([np.clip(c, a[0], a[-1]) for c, a in zip(p, (data["x"], data["y"]))], axis=-1)))
     if where == "nodes":
         model.thermal.temperature.data.assign(data["T"])
@@ -325,8 +325,22 @@ def frozen_velocity(scene, start_file: str, options: dict, *, device: str, per_c
                   f"against the saved state: top {row['nusselt_against_saved_percent']:+.2f} %, bottom "
                   f"{row['nusselt_bottom_against_saved_percent']:+.2f} %, <T> {row['mean_temperature']:.4f} "
                   f"({eulerian.T.mean():.4f}), {row['seconds']:.0f} s", flush=True)
+    rows = row_means_against(model.temperature.numpy(), eulerian.T)
+    print(f"frozen {name}: row means of T − T_saved, bottom rows 1-6 "
+          + " ".join(f"{v:+.4f}" for v in rows["bottom"]) + ", top rows 1-6 " + " ".join(f"{v:+.4f}" for v in rows["top"]),
+          flush=True)
     return {"variant": name, "cells": cells, "options": options, "saved": saved,
-            "saved_mean_temperature": float(eulerian.T.mean()), "log": log}
+            "saved_mean_temperature": float(eulerian.T.mean()), "row_mean_minus_saved_end": rows, "log": log}
+
+
+def row_means_against(T: np.ndarray, saved: np.ndarray, rows: int = 6) -> dict:
+    """Trapezoidal row means of T − saved in the ``rows`` node rows beside each isothermal wall (row 1 first:
+    ``bottom`` y = h, 2h, …; ``top`` y = 1 − h, 1 − 2h, …) and over all rows (``all``)."""
+    w = np.ones(T.shape[0])
+    w[[0, -1]] = 0.5
+    w /= w.sum()
+    mean = (w[:, None] * (T - saved)).sum(axis=0)
+    return {"bottom": mean[1:rows + 1].tolist(), "top": mean[-2:-rows - 2:-1].tolist(), "all": mean.tolist()}
 
 
 def spline_advection(model, faces: list[np.ndarray], h: float):
@@ -386,7 +400,7 @@ def steady_mixed_orders(start_file: str, orders=((4, 4), (4, 2), (2, 2), (2, 4))
                 A[k, k] = 1.0
             T = spla.spsolve(A.tocsc(), b.ravel()).reshape(n, n)
             rows.append({"advection_order": p, "laplacian_order": q, "mean_temperature": float(T.mean()),
-                         **wall_nusselt(T, 1.0 / cells)})
+                         **wall_nusselt(T, 1.0 / cells), "row_mean_minus_saved": row_means_against(T, eulerian.T)})
     finally:
         first.pop(key, None)
         second.pop(key, None)
@@ -507,8 +521,11 @@ def main(argv=None) -> dict:
                     note="the marker cycle with v frozen to the start state's flow; rows are means over each log interval")
         rows = steady_mixed_orders(args.start_file)
         for row in rows:
+            r = row["row_mean_minus_saved"]
             print(f"steady, advection order {row['advection_order']}, Laplacian order {row['laplacian_order']}: "
-                  f"top Nu {row['nusselt']:.4f}, bottom {row['nusselt_bottom']:.4f}, <T> {row['mean_temperature']:.4f}")
+                  f"top Nu {row['nusselt']:.4f}, bottom {row['nusselt_bottom']:.4f}, <T> {row['mean_temperature']:.4f}; "
+                  "T − T_saved bottom rows 1-6 " + " ".join(f"{v:+.4f}" for v in r["bottom"]) + ", top "
+                  + " ".join(f"{v:+.4f}" for v in r["top"]))
         runs = []
         stem = Path(args.results) / f"thermal_2a_mic_frozen_{device_tag(meta)}_float64_{meta['date'][:10]}{args.tag}"
         for name, _, text in variants:

@@ -125,6 +125,23 @@ def case_viscosity_laws_at(case: str) -> str:
     return "nodes" if CASES[case]["gamma"] else "markers"
 
 
+def case_thermal(case: str) -> dict:
+    """The temperature-cycle options (:class:`warpmic.thermal.TemperatureCycle`) the scene uses for ``case`` when
+    none are given: for 2a (session 11) the debiased T⁰ with w = 1, the fourth-order grid diffusion
+    (``diffusion_order=4``, one-sided wall rows) and the subgrid relaxation kept beside the isothermal walls
+    (``wall_relaxation=True``); the library's defaults (the plain scatter, order 2) for the isoviscous cases.
+
+    2a's MIC run at 64² (16 markers a cell, from a MIC state; benchmarks/results/README.md, session 11): Nu
+    (top, two-point) / v_rms +1.9 / −1.9 % over the last 200 steps (+0.9 … +1.7 / −1.3 … −1.9 % in 500-step
+    windows), against +2.7 / −1.8 % with order 2 and no wall relaxation. Order 4 alone brings Nu in but cools
+    the interior (⟨T⟩ 0.7201, v_rms −3.9 %); the wall relaxation keeps the heat the markers beside the hot wall
+    take from it (with the flow frozen: ⟨T⟩ 0.7317 against the Eulerian 0.7320, 0.7303 without). 1a with the same
+    options stays within 1 % (Nu −0.80 %, v_rms +0.06 %)."""
+    if CASES[case]["gamma"]:
+        return {"scatter": "debiased", "debias_weight": 1.0, "diffusion_order": 4, "wall_relaxation": True}
+    return {}
+
+
 def pattern(model: wm.Model) -> dict:
     """Which cell a 3D run settled into: the mid-depth nodal T projected on the box's two horizontal modes.
 
@@ -174,6 +191,9 @@ def build(case: str = "1a", cells: int = 32, *, device: str | None = None, per_c
     (:class:`warpmic.Model`; ``"nodes"``: from the grid T, the wall values exact); None (default): the case's,
     :func:`case_viscosity_laws_at`.
 
+    ``thermal``: the temperature-cycle options (:class:`warpmic.thermal.TemperatureCycle`); None (default): the
+    case's, :func:`case_thermal` (an empty dict: the library's defaults).
+
     ``initial``: a callable T(x, y[, z]) for the marker temperatures instead of the published initial
     field (e.g. a coarser grid's steady state: the steady state does not depend on where it starts)."""
     c = CASES[case]
@@ -199,7 +219,8 @@ def build(case: str = "1a", cells: int = 32, *, device: str | None = None, per_c
         # z is the vertical axis in 3D: its walls are "back" (z = 0, hot) and "front" (z = 1, cold)
         walls, gravity = {"front": 0.0, "back": 1.0}, (0.0, 0.0, -c["rayleigh"])
     return wm.Model(grid, markers, wm.Materials([fluid]), gravity=gravity, bc=c.get("bc", "free_slip"),
-                    temperature_bc=walls, courant=courant, stokes={**STOKES, **(stokes or {})}, thermal=thermal,
+                    temperature_bc=walls, courant=courant, stokes={**STOKES, **(stokes or {})},
+                    thermal=case_thermal(case) if thermal is None else thermal,
                     viscosity_average=viscosity_average or case_viscosity_average(case),
                     flow_change=None, dt_growth=None,  # a steady state is sought: Courant alone, no transient limits
                     viscosity_laws_at=viscosity_laws_at or case_viscosity_laws_at(case))
@@ -340,13 +361,17 @@ def main(argv: list[str] | None = None) -> dict:
     parser.add_argument("--steps", type=int, default=None, help="stop after this many steps")
     parser.add_argument("--until", type=float, default=None, help="stop at this model time")
     parser.add_argument("--out", type=Path, default=Path("output/thermal_convection"), help="output directory")
+    parser.add_argument("--cycle", default="case", choices=("case", "plain"),
+                        help="temperature-cycle options: the case's (default; 2a: debiased T⁰, order-4 diffusion, "
+                             "wall relaxation, case_thermal) or plain (the library's defaults)")
     parser.add_argument("--viscosity-laws-at", default=None, choices=("markers", "nodes"),
                         help="where a viscosity law is evaluated (default: the case's, nodes for 2a)")
     args = parser.parse_args(argv)
 
     stokes = None if args.stokes is None else {"method": args.stokes}
     model = build(args.case, args.cells, device=args.device, per_cell=args.per_cell, courant=args.courant, stokes=stokes,
-                  thermal={"transfer": args.transfer}, viscosity_laws_at=args.viscosity_laws_at)
+                  thermal={**(case_thermal(args.case) if args.cycle == "case" else {}), "transfer": args.transfer},
+                  viscosity_laws_at=args.viscosity_laws_at)
     summary = run(model, steady=args.steady, window=args.window, steps=args.steps, until=args.until, output_dir=args.out,
                   case=args.case, span=args.span)
     args.out.mkdir(parents=True, exist_ok=True)

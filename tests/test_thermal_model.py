@@ -451,3 +451,18 @@ def test_blankenbach_2a_scene_takes_the_law_at_the_mean_temperature(device):
     # since session 10 the scene evaluates 2a's law at the nodes from the grid T (tests/test_thermal_viscosity_nodes.py)
     assert scene.case_viscosity_laws_at("2a") == "nodes" and scene.case_viscosity_laws_at("1a") == "markers"
     assert scene.build("2a", 8, device=device).viscosity_laws_at == "nodes"
+
+
+def test_scene_case_thermal_options(device):
+    """Since session 11 the thermal-convection scene runs 2a's temperature cycle with the debiased T⁰ (w = 1), the
+    fourth-order grid diffusion and the wall relaxation (``case_thermal``), the isoviscous cases with the library's
+    cycle; an explicit ``thermal`` (even {}) replaces the case's. Catches the scene ignoring its case options, giving
+    them to 1a, or overriding what a caller passes (the probes' variants rely on that)."""
+    scene = load_scene("thermal_convection")
+    two = scene.build("2a", 8, device=device).thermal
+    assert (two.scatter, two.debias_weight, two.solver.diffusion_order, two.wall_relaxation) == ("debiased", 1.0, 4, True)
+    assert two.solver.fixed_wall_rows == "one_sided"
+    for model in (scene.build("1a", 8, device=device), scene.build("2a", 8, device=device, thermal={})):
+        t = model.thermal
+        assert (t.scatter, t.solver.diffusion_order, t.wall_relaxation) == ("plain", 2, False)
+    assert scene.case_thermal("1a") == {} and scene.case_thermal("2a")["diffusion_order"] == 4
