@@ -962,7 +962,7 @@ def main(argv=None) -> None:
     parser.add_argument("--debias-weight", type=float, default=None, help="w of the debiased scatter (default 0.5)")
     parser.add_argument("--diffusion-order", type=int, default=2, choices=(2, 4),
                         help="the grid temperature solve's diffusion operator (ThermalSolver diffusion_order; default 2)")
-    parser.add_argument("--fixed-wall-rows", default=None, choices=("one_sided", "second_order"),
+    parser.add_argument("--fixed-wall-rows", default=None, choices=("one_sided", "second_order", "interior"),
                         help="with --diffusion-order 4: the row beside a fixed-temperature wall (ThermalSolver fixed_wall_rows)")
     parser.add_argument("--wall-relaxation", action="store_true",
                         help="keep the markers' subgrid relaxation toward fixed wall temperatures")

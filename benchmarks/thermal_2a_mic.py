@@ -54,6 +54,27 @@ The session-10 GPU command (128² from the 128² fourth-order state, the law at 
         --start-file benchmarks/results/thermal_2a_eulerian_cpu_float64_2026-12-16_s8_order4_128_128_T.npz \\
         --variant nodes_debiased_w1='scatter:debiased;debias_weight:1;viscosity_laws_at:nodes'
 
+Session 11: ``--save-state FILE.npz`` writes each run's model state (:func:`warpmic.checkpoint.save`: markers with T,
+the nodal T, v, P, η, the clock) at every log, ``--resume-file FILE.npz`` starts every variant from such a state
+(a MIC state, so a variant needs only t ≈ 0.015-0.02 to settle instead of ≈ 0.05 from an Eulerian one); variant keys
+``correction_from:previous`` (order 4's explicit part from the last T¹), ``fixed_wall_rows:interior`` (no correction
+in the three rows beside a fixed wall), ``velocity_interpolation:linp`` (the markers' v, :class:`warpmic.Model`), and
+in ``--frozen`` runs ``marker_velocity:spline`` (:func:`spline_advection`, RK4 through the bicubic spline of v, a
+probe of the bilinear sampling's error); ``--frozen`` also prints the end state's row means of T − T_saved beside
+the walls (:func:`row_means_against`), and of the mixed-order steady T. The session-11 baseline and its state:
+
+    PYTHONPATH=$PWD nice -n 10 python3 benchmarks/thermal_2a_mic.py --cells 64 --steps 100000 --log-every 50 \
+        --max-seconds 1560 --tag _s11_64_base \
+        --start-file benchmarks/results/thermal_2a_eulerian_cpu_float64_2026-12-16_s8_order4_64_T.npz \
+        --variant nodes_debiased_w1='scatter:debiased;debias_weight:1;viscosity_laws_at:nodes' \
+        --save-state benchmarks/results/thermal_2a_mic_state_cpu_float64_2026-12-17_s11_64_base.npz
+
+and a variant from its state at t = 0.052 (``…_s11_64_base_t052.npz``, committed):
+
+    PYTHONPATH=$PWD nice -n 10 python3 benchmarks/thermal_2a_mic.py --cells 64 --steps 2000 --log-every 50 \
+        --tag _s11_64_o4_wall --resume-file benchmarks/results/thermal_2a_mic_state_cpu_float64_2026-12-17_s11_64_base_t052.npz \
+        --variant o4_wall='scatter:debiased;debias_weight:1;viscosity_laws_at:nodes;diffusion_order:4;wall_relaxation:true'
+
 ``--plot A.json,B.json`` draws the runs of those files (Nu and v_rms error against model time) into
 ``thermal_2a_mic_runs_*.png``.
 """
@@ -96,7 +117,29 @@ def build(scene, cells: int, start, options: dict, *, device: str, per_cell: int
                         viscosity_laws_at=options.get("viscosity_laws_at"))
     if "velocity_interpolation" in options:  # the marker advection's sampling of v (warpmic.Model's option)
         model.velocity_interpolation = options["velocity_interpolation"]
+    if options.get("buoyancy") == "nodes":
+        grid_buoyancy(model)
     return model
+
+
+def grid_buoyancy(model) -> None:
+    """Probe patch (``buoyancy:nodes``), not a library option: after the model's density scatter, ρ at the v_y
+    nodes is replaced by 2a's Boussinesq 1 − T̄ (ρ0 = α = 1, T0 = 0), T̄ the mean of the two basic nodes beside
+    each v_y node of the cycle's T⁰ at the markers' present places (:meth:`TemperatureCycle.start`: the same
+    scatter, debiasing and wall values the temperature stage of the step will use), instead of the plain marker
+    scatter of ρ_m = 1 − T_m (a tent mean that smooths the thin layers' buoyancy as it did their T⁰)."""
+    import warpmic as wm
+
+    scratch = wm.GridField(model.grid, "nodes")
+    scatter_density = dict(model._stages)["scatter_density"]
+
+    def stage():
+        scatter_density()
+        T = model.thermal.start(scratch).numpy()
+        field = model._density_fields["vy"]
+        field.data.assign(1.0 - 0.5 * (T[:-1, :] + T[1:, :]))
+
+    model._stages = [(n, stage if n == "scatter_density" else f) for n, f in model._stages]
 
 
 def wall_nusselt(T: np.ndarray, h: float) -> dict:

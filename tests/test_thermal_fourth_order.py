@@ -41,23 +41,26 @@ def test_correction_hand_values_on_a_quartic(device):
         np.testing.assert_allclose(c[~free], 0.25, rtol=0, atol=0)  # fixed nodes: H only
 
 
-def test_second_order_wall_rows(device):
-    """``fixed_wall_rows="second_order"``: no correction in the row beside a fixed wall (x⁴ reads −2kh² everywhere
-    else, the row two from the wall reading the wall node in its central stencil), and the steady solve stays
-    fourth order (the wall row's O(h²) truncation error adds O(h⁴) to T): order > 3.5. A bad value raises."""
-    grid = wm.Grid(cells=(8, 6), extent=(1.0, 1.5), device=device, dtype=np.float64)
-    x, _ = np.meshgrid(np.linspace(0, 1, 9), np.linspace(0, 1.5, 7), indexing="ij")
-    solver = ThermalSolver(grid, bc={"left": 0.0, "right": 2.0}, diffusion_order=4, fixed_wall_rows="second_order")
+@pytest.mark.parametrize("rows,skipped", [("second_order", 1), ("interior", 3)])
+def test_uncorrected_wall_rows(device, rows, skipped):
+    """``fixed_wall_rows="second_order"``: no correction in the row beside a fixed wall, ``"interior"``: none in the
+    three rows beside it (x⁴ reads −2kh² everywhere else, by hand; for "second_order" the row two from the wall reads
+    the wall node in its central stencil), and the steady solve stays fourth order (the uncorrected rows' O(h²)
+    truncation error adds O(h⁴) to T): order > 3.5. Catches a wrong row count at either wall. A bad value raises."""
+    grid = wm.Grid(cells=(12, 6), extent=(1.0, 1.5), device=device, dtype=np.float64)
+    x, _ = np.meshgrid(np.linspace(0, 1, 13), np.linspace(0, 1.5, 7), indexing="ij")
+    solver = ThermalSolver(grid, bc={"left": 0.0, "right": 2.0}, diffusion_order=4, fixed_wall_rows=rows)
     c = solver.correction(_field(grid, x**4), conductivity=3.0).numpy().reshape(x.shape)
-    np.testing.assert_allclose(c[[1, 7]], 0.0, atol=1e-11)
-    np.testing.assert_allclose(c[2:7], -2 * 3.0 / 64, atol=1e-11)
+    np.testing.assert_allclose(c[1:1 + skipped], 0.0, atol=1e-11)
+    np.testing.assert_allclose(c[12 - skipped:12], 0.0, atol=1e-11)
+    np.testing.assert_allclose(c[1 + skipped:12 - skipped], -2 * 3.0 / 144, atol=1e-11)
     errors = []
     for n in (16, 32, 64):
         grid = wm.Grid(cells=(n, n), extent=(1.0, 1.0), device=device, dtype=np.float64)
         x, y = _nodes(n)
         T = np.sin(np.pi * x) * np.sin(np.pi * y)
         solver = ThermalSolver(grid, bc={s: 0.0 for s in ("left", "right", "bottom", "top")}, diffusion_order=4,
-                               fixed_wall_rows="second_order", rtol=1e-12)
+                               fixed_wall_rows=rows, rtol=1e-12)
         sol = solver.solve(wm.GridField(grid, "nodes"), None, heat_source=_field(grid, 2 * np.pi**2 * T))
         errors.append(np.abs(sol.temperature.numpy() - T).max())
     assert math.log2(errors[-2] / errors[-1]) > 3.5, errors

@@ -74,6 +74,8 @@ __all__ = ["ThermalError", "ThermalSolver", "ThermalSolution", "TemperatureCycle
 
 SCHEMES = {"backward_euler": 1.0, "crank_nicolson": 0.5}
 TRANSFERS = ("values", "increments", "subgrid")
+# ThermalSolver(fixed_wall_rows=...): the rows beside a fixed-temperature wall of diffusion_order=4
+FIXED_WALL_ROWS = {"one_sided": K.WALL_FIXED, "second_order": K.WALL_FIXED_PLAIN, "interior": K.WALL_FIXED_INTERIOR}
 CORRECTION_SOURCES = ("start", "previous")  # TemperatureCycle(correction_from=...): the T of the explicit (L4 − L2) T
 SCATTERS = ("plain", "debiased")
 
@@ -164,7 +166,10 @@ class ThermalSolver:
     Σ_d a_d ≤ 3/2 (tests/test_thermal_fourth_order.py measures both on the shortest wave).
     ``fixed_wall_rows``: the row beside a fixed-temperature wall, ``"one_sided"`` (default; the one-sided L4 of
     T_w … T₅) or ``"second_order"`` (no correction there: L2's O(h²) truncation error in that one row adds only
-    O(h⁴) to T, so the order stays 4; the implied wall flux then leans on T₁–T₃ instead of T₂–T₅). Both are
+    O(h⁴) to T, so the order stays 4; the implied wall flux then leans on T₁–T₃ instead of T₂–T₅) or ``"interior"``
+    (no correction in the three rows beside the wall: only where the central stencil reads no node closer than
+    two rows to it, so neither the wall row nor the first row, where a marker scatter is one-sided or biased,
+    enters; O(h⁴) in T as for ``"second_order"``). All are
     conservative in the interior only: the wall flux the scheme implies is no longer the two-point (T_w − T₁)/h.
     """
 
@@ -209,8 +214,8 @@ class ThermalSolver:
         self._tol2 = wp.zeros(1, dtype=wp.float64, device=dev)
         self._dt = wp.zeros(1, dtype=scalar, device=dev)
         self._properties: dict[str, wp.array] = {}
-        if fixed_wall_rows not in ("one_sided", "second_order"):
-            raise ValueError(f"fixed_wall_rows must be 'one_sided' or 'second_order', got {fixed_wall_rows!r}")
+        if fixed_wall_rows not in FIXED_WALL_ROWS:
+            raise ValueError(f"fixed_wall_rows must be one of {FIXED_WALL_ROWS}, got {fixed_wall_rows!r}")
         self.fixed_wall_rows = fixed_wall_rows
         self.diffusion_order = int(diffusion_order)
         self.correction_sweeps = max(1, int(correction_sweeps))
@@ -237,7 +242,7 @@ class ThermalSolver:
             ends = []
             for side in pair:
                 kind, value = self.bc[side]
-                fixed = K.WALL_FIXED if self.fixed_wall_rows == "one_sided" else K.WALL_FIXED_PLAIN
+                fixed = FIXED_WALL_ROWS[self.fixed_wall_rows]
                 ends.append(fixed if kind == "temperature" else K.WALL_MIRROR if value == 0.0 else K.WALL_FLUX)
             kinds.append(ends)
         _, veci, _, _, _ = _types(grid)

@@ -587,7 +587,7 @@ def nusselt_kernels(dim: int, scalar: type) -> NusseltKernels:
 
 
 # the wall kinds of the fourth-order correction, per axis end (warpmic/thermal.py, ``diffusion_order=4``)
-WALL_FIXED, WALL_MIRROR, WALL_FLUX, WALL_FIXED_PLAIN = 0, 1, 2, 3
+WALL_FIXED, WALL_MIRROR, WALL_FLUX, WALL_FIXED_PLAIN, WALL_FIXED_INTERIOR = 0, 1, 2, 3, 4
 
 
 @functools.cache
@@ -606,7 +606,9 @@ def correction_kernel(dim: int, scalar: type):
     in the rows whose stencil reaches past that wall), WALL_FIXED_PLAIN (fixed temperature, no correction in the
     row beside the wall: its O(h²) truncation error there adds only O(h⁴) to the steady T, the discrete Green's
     function of a wall-adjacent source being O(h²); the row two from the wall takes the central stencil, which
-    reads the wall node). Where k differs anywhere in an axis stencil, c_d = 0
+    reads the wall node), WALL_FIXED_INTERIOR (fixed temperature, no correction in the three rows beside the wall,
+    indices 1-3 or n−4…n−2: the correction only where its central stencil reads no node closer than two rows to
+    the wall, O(h⁴) in T as for WALL_FIXED_PLAIN). Where k differs anywhere in an axis stencil, c_d = 0
     there (the scheme stays second order in that axis at that node). At least 6 nodes on every axis (checked
     by the host; indices clamped anyway). Fixed nodes: out = source.
     """
@@ -647,6 +649,8 @@ def correction_kernel(dim: int, scalar: type):
                 if (i < 2 and lo[d] == WALL_FLUX) or (i > count - 3 and hi[d] == WALL_FLUX):
                     usable = False
                 if (i == 1 and lo[d] == WALL_FIXED_PLAIN) or (i == count - 2 and hi[d] == WALL_FIXED_PLAIN):
+                    usable = False
+                if (i < 4 and lo[d] == WALL_FIXED_INTERIOR) or (i > count - 5 and hi[d] == WALL_FIXED_INTERIOR):
                     usable = False
                 if usable and i == 1 and lo[d] == WALL_FIXED:  # the wall node, then five inward
                     for q in range(6):
