@@ -109,7 +109,7 @@ def parse_options(text: str) -> dict:
 
 def build(scene, cells: int, start, options: dict, *, device: str, per_cell: int, stokes: str = "direct"):
     keys = ("transfer", "subgrid_diffusion", "scatter", "debias_weight", "wall_relaxation", "diffusion_order",
-            "fixed_wall_rows", "correction_from")
+            "fixed_wall_rows", "correction_from", "buoyancy")
     thermal = {k: options[k] for k in keys if k in options}  # explicit: {} is the library's cycle, not the case's
     model = scene.build("2a", cells, device=device, per_cell=options.get("per_cell", per_cell), courant=options.get("courant", scene.COURANT),
                         stokes={"method": "direct"} if stokes == "direct" else None, thermal=thermal, initial=start,
@@ -117,13 +117,14 @@ def build(scene, cells: int, start, options: dict, *, device: str, per_cell: int
                         viscosity_laws_at=options.get("viscosity_laws_at"))
     if "velocity_interpolation" in options:  # the marker advection's sampling of v (warpmic.Model's option)
         model.velocity_interpolation = options["velocity_interpolation"]
-    if options.get("buoyancy") == "nodes":
+    if options.get("buoyancy_patch") == "nodes":
         grid_buoyancy(model)
     return model
 
 
 def grid_buoyancy(model) -> None:
-    """Probe patch (``buoyancy:nodes``), not a library option: after the model's density scatter, ρ at the v_y
+    """Probe patch (``buoyancy_patch:nodes``; the library's ``buoyancy:nodes``, ``thermal={"buoyancy": "nodes"}``, gives
+    the same numbers bit for bit, and is what the runs since use): after the model's density scatter, ρ at the v_y
     nodes is replaced by 2a's Boussinesq 1 − T̄ (ρ0 = α = 1, T0 = 0), T̄ the mean of the two basic nodes beside
     each v_y node of the cycle's T⁰ at the markers' present places (:meth:`TemperatureCycle.start`: the same
     scatter, debiasing and wall values the temperature stage of the step will use), instead of the plain marker
@@ -343,7 +344,7 @@ def frozen_velocity(scene, start_file: str, options: dict, *, device: str, per_c
     fluid = wm.Material("fluid", density=1.0, viscosity=1.0, thermal_conductivity=1.0, heat_capacity=1.0,
                         thermal_expansion=1.0, reference_temperature=0.0)
     keys = ("transfer", "subgrid_diffusion", "scatter", "debias_weight", "wall_relaxation", "diffusion_order",
-            "fixed_wall_rows", "correction_from")
+            "fixed_wall_rows", "correction_from", "buoyancy")
     model = wm.Model(grid, markers, wm.Materials([fluid]), velocity=velocity, temperature_bc=scene.WALLS,
                      courant=float(options.get("courant", scene.COURANT)),
                      velocity_interpolation=options.get("velocity_interpolation", "linear"),

@@ -44,6 +44,11 @@ THERMAL_SCRIPT = textwrap.dedent(
         flow = wm.Velocity.from_function(grid, lambda *x: tuple(c * c for c in x), walls="no_slip")
         wm.heating.shear_heating(flow, 2.0)
         wm.heating.adiabatic_heating(model.temperature, flow, (0.0,) * (dim - 1) + (-1.0,), expansion_density=1.0)
+        # buoyancy="nodes": ρ at every velocity component's nodes from the nodal T (one-cell axes clamp the corners)
+        one = wm.Materials([wm.Material("a", 1.0, 1.0, thermal_conductivity=1.0, heat_capacity=1.0, thermal_expansion=1.0)])
+        cycle = wm.thermal.TemperatureCycle(grid, markers, one, bc={"top" if dim == 2 else "front": 0.0},
+                                            buoyancy="nodes")
+        cycle.nodal_density({at: wm.GridField.zeros(grid, at=at) for at in ("vx", "vy", "vz")[:dim]}, (-1.0,) * dim)
     # diffusion_order=4: the correction's stencils reach two nodes (one-sided rows beside fixed walls, the mirror at
     # insulating and flux walls), on the smallest grids it allows (6 nodes an axis), 2D and 3D, one varying k
     for cells in ((5, 6), (5, 5, 6)):

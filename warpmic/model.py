@@ -105,7 +105,8 @@ class Model:
     ``thermal``: options of :class:`~warpmic.thermal.TemperatureCycle` (``transfer``,
     ``subgrid_diffusion``, ``scatter`` (``"plain"`` or ``"debiased"`` T⁰, with ``debias_weight``),
     ``wall_relaxation``, ``scheme``, ``diffusion_order`` (2 or 4, :class:`~warpmic.ThermalSolver`), ``correction_from``
-    (``"start"`` or ``"previous"``, the T of order 4's explicit part), ``rtol``, ...,
+    (``"start"`` or ``"previous"``, the T of order 4's explicit part), ``buoyancy`` (``"markers"`` or ``"nodes"``:
+    the Boussinesq ρ of the Stokes solve from the markers or from the cycle's nodal T⁰), ``rtol``, ...,
     ``shear_heating`` and ``adiabatic_heating``: add
     2η ε̇'_ij ε̇'_ij and α ρ0 T (v·g) to H from the step's flow, :mod:`warpmic.heating`).
 
@@ -421,6 +422,9 @@ class Model:
             raise ValueError(f"cut_cells must be True, False or 'density', got {cut_cells!r}")
         self.cut_cells = cut_cells
         """What of the cut cells comes from the tracked surface: True (density and viscosity), "density", False."""
+        if self.cut_cells and self.thermal is not None and self.thermal.buoyancy == "nodes":
+            raise ValueError("thermal={'buoyancy': 'nodes'} takes one material's Boussinesq ρ from the nodal T; "
+                             "cut_cells rebuilds the cut cells' density from the markers: use one of them")
         if self.cut_cells:
             self._cut_cell_setup()
         self._grid_laws = self._viscosity_laws_setup(viscosity_laws_at)
@@ -559,6 +563,8 @@ class Model:
         self._density_fields = self.materials.grid_density(
             self.markers, self.gravity, values=self._density_values, out=self._density_fields, check=False)
         self._check_empty(self._density_fields, "density", first)
+        if self.thermal is not None and self.thermal.buoyancy == "nodes":  # ρ(T) from the cycle's nodal T⁰
+            self.thermal.nodal_density(self._density_fields, self.gravity)
         if self.cut_cells:
             self._cut_cell_density()
 

@@ -76,7 +76,8 @@ SCHEMES = {"backward_euler": 1.0, "crank_nicolson": 0.5}
 TRANSFERS = ("values", "increments", "subgrid")
 # ThermalSolver(fixed_wall_rows=...): the rows beside a fixed-temperature wall of diffusion_order=4
 FIXED_WALL_ROWS = {"one_sided": K.WALL_FIXED, "second_order": K.WALL_FIXED_PLAIN, "interior": K.WALL_FIXED_INTERIOR}
-CORRECTION_SOURCES = ("start", "previous")  # TemperatureCycle(correction_from=...): the T of the explicit (L4 − L2) T
+CORRECTION_SOURCES = ("start", "previous")
+BUOYANCIES = ("markers", "nodes")  # TemperatureCycle(buoyancy=...): where the Boussinesq ρ(T) comes from  # TemperatureCycle(correction_from=...): the T of the explicit (L4 − L2) T
 SCATTERS = ("plain", "debiased")
 
 
@@ -523,6 +524,13 @@ class TemperatureCycle:
     re-scattered markers (their smoothing beside the walls, a relative O(h²) error of δ⁴T⁰ in the boundary
     layers, enters the source with the weights 9/12 … 1/12 of the wall rows every step). The lag is one step:
     an O(Δt) change of an O(h²) source.
+    ``buoyancy``: where :class:`~warpmic.Model` takes the Boussinesq density ρ0 (1 − α (T − T0)) of the Stokes
+    solve from, ``"markers"`` (default: ρ_m of each marker's T, scattered to the velocity nodes) or ``"nodes"``
+    (:meth:`nodal_density`: from the cycle's own T⁰, the ``scatter`` of the markers where they are, walls
+    imposed, averaged to the velocity nodes; one material's ρ0, α, T0, or several with the same ones). The plain
+    tent scatter of ρ_m smooths the thin boundary layers' buoyancy as the plain scatter smooths their T⁰; with
+    ``"nodes"`` the flow is driven by the T the energy equation sees (as an Eulerian scheme's is). Costs one more
+    T⁰ scatter a step.
     ``shear_heating``: add H_s = 2η ε̇'_ij ε̇'_ij to H, ``adiabatic_heating``: add H_a = α ρ0 T⁰ (v·g)
     (T in kelvin; explicit, from T⁰), each from the flow and viscosity :meth:`step` is given
     (:mod:`warpmic.heating`).
@@ -532,7 +540,7 @@ class TemperatureCycle:
                  subgrid_diffusion: float = 1.0, field: str = "T", counters: dict | None = None,
                  shear_heating: bool = False, adiabatic_heating: bool = False, scatter: str = "plain",
                  debias_weight: float = 0.5, wall_relaxation: bool = False, correction_from: str = "start",
-                 **solver_options) -> None:
+                 buoyancy: str = "markers", **solver_options) -> None:
         from .materials import MaterialError
 
         if transfer not in TRANSFERS:
@@ -580,6 +588,13 @@ class TemperatureCycle:
             bad = [m.name for m, v in zip(materials, rhocp) if v <= 0.0]
             raise MaterialError(f"material(s) {bad}: ρ c_p must be positive in a scene with temperature")
         self._uniform = {name: bool(np.all(v == v[0])) for name, v in tables.items()}
+        if buoyancy not in BUOYANCIES:
+            raise ValueError(f"unknown buoyancy {buoyancy!r}: expected one of {BUOYANCIES}")
+        varying = [name for name in ("density", "expansion", "reference") if not self._uniform[name]]
+        if buoyancy == "nodes" and varying:
+            raise ValueError(f"buoyancy='nodes' needs one ρ0, α and reference temperature for every material; "
+                             f"materials {[m.name for m in materials]} differ in {varying} (use buoyancy='markers')")
+        self.buoyancy = buoyancy
         self._tables = {name: wp.array(v.astype(grid.dtype), dtype=grid.scalar, device=grid.device) for name, v in tables.items()}
         self._values = {name: float(v[0]) for name, v in tables.items()}
         bcs = self.solver.bc
@@ -648,6 +663,24 @@ class TemperatureCycle:
             wp.launch(kernel, dim=markers.count, inputs=[markers.material, markers[self.field], t["density"],
                                                          t["expansion"], t["reference"], out], device=grid.device)
         return out
+
+    def nodal_density(self, fields: dict, gravity) -> dict:
+        """``buoyancy="nodes"``: overwrite ``fields[at]`` (the velocity nodes along which ``gravity`` acts, GridFields)
+        with ρ0 (1 − α (T̄ − T0)) [kg/m³], T̄ the mean of the basic nodes around each velocity node of T⁰ =
+        :meth:`start` at the markers' present places (:func:`~warpmic._kernels.thermal_kernels.nodal_boussinesq_kernel`).
+        Returns ``fields``."""
+        grid = self.grid
+        start = self.start(self._nodal_scratch("buoyancy"))
+        kernel = K.nodal_boussinesq_kernel(grid.dim, grid.scalar)
+        v = self._values
+        for d, at in enumerate(("vx", "vy", "vz")[: grid.dim]):
+            field = fields.get(at)
+            if gravity[d] == 0.0 or not isinstance(field, GridField):
+                continue
+            wp.launch(kernel, dim=field.data.shape, device=grid.device,
+                      inputs=[start.data, d, grid.scalar(v["density"]), grid.scalar(v["expansion"]),
+                              grid.scalar(v["reference"]), field.data])
+        return fields
 
     def _nodal_scratch(self, name: str) -> GridField:
         """The cycle's own nodal field ``name``, made on first use and kept (its values are the last step's)."""

@@ -679,6 +679,63 @@ def correction_kernel(dim: int, scalar: type):
     return correct
 
 
+@functools.cache
+def nodal_boussinesq_kernel(dim: int, scalar: type):
+    """Boussinesq ρ = ρ0 (1 − α (T̄ − T0)) at the velocity nodes of ``axis`` from the nodal T (``buoyancy="nodes"``,
+    warpmic/thermal.py): a v_axis node lies on the basic nodes along ``axis`` and at cell centres along the other
+    axes, so T̄ is the mean of its 2^(dim−1) neighbouring basic nodes, ½ (T_a + T_b) in 2D, ¼ Σ of four in 3D
+    (node indices clamped to the array). Launched over the velocity component's shape."""
+    one = scalar(1.0)
+    half = scalar(0.5)
+    quarter = scalar(0.25)
+
+    if dim == 2:
+        @wp.kernel(module="unique", enable_backward=False)
+        def face2(t: wp.array2d(dtype=scalar), axis: int, rho0: scalar, alpha: scalar, t0: scalar,
+                  out: wp.array2d(dtype=scalar)):
+            i, j = wp.tid()
+            nx = t.shape[0] - 1
+            ny = t.shape[1] - 1
+            a = t[wp.min(i, nx), wp.min(j, ny)]
+            b = a
+            if axis == 0:  # v_x: nodes along x, centres along y
+                b = t[wp.min(i, nx), wp.min(j + 1, ny)]
+            else:
+                b = t[wp.min(i + 1, nx), wp.min(j, ny)]
+            out[i, j] = rho0 * (one - alpha * (half * (a + b) - t0))
+
+        return face2
+
+    @wp.kernel(module="unique", enable_backward=False)
+    def face3(t: wp.array3d(dtype=scalar), axis: int, rho0: scalar, alpha: scalar, t0: scalar,
+              out: wp.array3d(dtype=scalar)):
+        i, j, k = wp.tid()
+        nx = t.shape[0] - 1
+        ny = t.shape[1] - 1
+        nz = t.shape[2] - 1
+        # the four corners: the face's own node and one step along each centred axis, and both
+        total = scalar(0.0)
+        for c in range(4):
+            s1 = c % 2
+            s2 = c // 2
+            ii = i
+            jj = j
+            kk = k
+            if axis == 0:
+                jj = j + s1
+                kk = k + s2
+            elif axis == 1:
+                ii = i + s1
+                kk = k + s2
+            else:
+                ii = i + s1
+                jj = j + s2
+            total += t[wp.min(ii, nx), wp.min(jj, ny), wp.min(kk, nz)]
+        out[i, j, k] = rho0 * (one - alpha * (quarter * total - t0))
+
+    return face3
+
+
 for _scalar in SCALARS:
     field_kernels(_scalar)
     marker_physics_kernels(_scalar)
@@ -688,3 +745,4 @@ for _scalar in SCALARS:
         nusselt_kernels(_dim, _scalar)
         heating_kernels(_dim, _scalar)
         correction_kernel(_dim, _scalar)
+        nodal_boussinesq_kernel(_dim, _scalar)
