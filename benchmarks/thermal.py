@@ -169,6 +169,8 @@ def thermal_options(args) -> dict | None:
         options["diffusion_order"] = args.diffusion_order
     if args.fixed_wall_rows is not None:
         options["fixed_wall_rows"] = args.fixed_wall_rows
+    if args.buoyancy is not None:
+        options["buoyancy"] = args.buoyancy
     return options or None
 
 
@@ -206,6 +208,7 @@ def blankenbach(args, meta) -> list[dict]:
             row["scatter"], row["debias_weight"] = model.thermal.scatter, model.thermal.debias_weight
             row["wall_relaxation"] = model.thermal.wall_relaxation
             row["diffusion_order"] = model.thermal.solver.diffusion_order
+            row["buoyancy"] = model.thermal.buoyancy
             row["start"] = ("published T0" if initial is None else f"the {previous.grid.cells[-1]}² run's last T"
                             if previous is not None else Path(args.start_file).name)
             row["seconds_total"] = total  # with the coarser runs this one started from
@@ -964,6 +967,8 @@ def main(argv=None) -> None:
                         help="the grid temperature solve's diffusion operator (ThermalSolver diffusion_order; default 2)")
     parser.add_argument("--fixed-wall-rows", default=None, choices=("one_sided", "second_order", "interior"),
                         help="with --diffusion-order 4: the row beside a fixed-temperature wall (ThermalSolver fixed_wall_rows)")
+    parser.add_argument("--buoyancy", default=None, choices=("markers", "nodes"),
+                        help="the Boussinesq ρ of the Stokes solve from the markers or the cycle's nodal T⁰ (TemperatureCycle)")
     parser.add_argument("--wall-relaxation", action="store_true",
                         help="keep the markers' subgrid relaxation toward fixed wall temperatures")
     parser.add_argument("--courant", type=float, default=None, help="Courant number (default: the scene's)")

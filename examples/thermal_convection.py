@@ -128,17 +128,19 @@ def case_viscosity_laws_at(case: str) -> str:
 def case_thermal(case: str) -> dict:
     """The temperature-cycle options (:class:`warpmic.thermal.TemperatureCycle`) the scene uses for ``case`` when
     none are given: for 2a (session 11) the debiased T⁰ with w = 1, the fourth-order grid diffusion
-    (``diffusion_order=4``, one-sided wall rows) and the subgrid relaxation kept beside the isothermal walls
-    (``wall_relaxation=True``); the library's defaults (the plain scatter, order 2) for the isoviscous cases.
+    (``diffusion_order=4``, one-sided wall rows), the subgrid relaxation kept beside the isothermal walls
+    (``wall_relaxation=True``) and the buoyancy from the cycle's nodal T⁰ (``buoyancy="nodes"``); the library's
+    defaults (the plain scatter, order 2, marker buoyancy) for the isoviscous cases.
 
-    2a's MIC run at 64² (16 markers a cell, from a MIC state; benchmarks/results/README.md, session 11): Nu
-    (top, two-point) / v_rms +1.9 / −1.9 % over the last 200 steps (+0.9 … +1.7 / −1.3 … −1.9 % in 500-step
-    windows), against +2.7 / −1.8 % with order 2 and no wall relaxation. Order 4 alone brings Nu in but cools
-    the interior (⟨T⟩ 0.7201, v_rms −3.9 %); the wall relaxation keeps the heat the markers beside the hot wall
-    take from it (with the flow frozen: ⟨T⟩ 0.7317 against the Eulerian 0.7320, 0.7303 without). 1a with the same
-    options stays within 1 % (Nu −0.80 %, v_rms +0.06 %)."""
+    2a's MIC run at 64² (16 markers a cell, continued from a MIC state; benchmarks/results/README.md, session 11):
+    Nu (top, two-point) / v_rms +0.8 / −1.8 % (t = 0.105-0.123; 500-step windows +0.5…+1.1 / −1.75…−1.85 %),
+    against +2.7 / −1.8 % with order 2, no wall relaxation and marker buoyancy. Order 4 alone brings Nu in but
+    cools the interior (v_rms −3.3…−3.9 %); the wall relaxation keeps the heat the markers beside the hot wall take
+    from it (with the flow frozen: ⟨T⟩ 0.7317 against the Eulerian 0.7320, 0.7303 without); the nodal buoyancy
+    adds about +0.2 points to v_rms. 1a with the same options stays within 1 %."""
     if CASES[case]["gamma"]:
-        return {"scatter": "debiased", "debias_weight": 1.0, "diffusion_order": 4, "wall_relaxation": True}
+        return {"scatter": "debiased", "debias_weight": 1.0, "diffusion_order": 4, "wall_relaxation": True,
+                "buoyancy": "nodes"}
     return {}
 
 
@@ -363,7 +365,7 @@ def main(argv: list[str] | None = None) -> dict:
     parser.add_argument("--out", type=Path, default=Path("output/thermal_convection"), help="output directory")
     parser.add_argument("--cycle", default="case", choices=("case", "plain"),
                         help="temperature-cycle options: the case's (default; 2a: debiased T⁰, order-4 diffusion, "
-                             "wall relaxation, case_thermal) or plain (the library's defaults)")
+                             "wall relaxation, nodal buoyancy: case_thermal) or plain (the library's defaults)")
     parser.add_argument("--viscosity-laws-at", default=None, choices=("markers", "nodes"),
                         help="where a viscosity law is evaluated (default: the case's, nodes for 2a)")
     args = parser.parse_args(argv)

@@ -455,14 +455,15 @@ def test_blankenbach_2a_scene_takes_the_law_at_the_mean_temperature(device):
 
 def test_scene_case_thermal_options(device):
     """Since session 11 the thermal-convection scene runs 2a's temperature cycle with the debiased T⁰ (w = 1), the
-    fourth-order grid diffusion and the wall relaxation (``case_thermal``), the isoviscous cases with the library's
+    fourth-order grid diffusion, the wall relaxation and the nodal buoyancy (``case_thermal``), the isoviscous cases with the library's
     cycle; an explicit ``thermal`` (even {}) replaces the case's. Catches the scene ignoring its case options, giving
     them to 1a, or overriding what a caller passes (the probes' variants rely on that)."""
     scene = load_scene("thermal_convection")
     two = scene.build("2a", 8, device=device).thermal
-    assert (two.scatter, two.debias_weight, two.solver.diffusion_order, two.wall_relaxation) == ("debiased", 1.0, 4, True)
+    assert (two.scatter, two.debias_weight, two.solver.diffusion_order, two.wall_relaxation, two.buoyancy) == (
+        "debiased", 1.0, 4, True, "nodes")
     assert two.solver.fixed_wall_rows == "one_sided"
     for model in (scene.build("1a", 8, device=device), scene.build("2a", 8, device=device, thermal={})):
         t = model.thermal
-        assert (t.scatter, t.solver.diffusion_order, t.wall_relaxation) == ("plain", 2, False)
+        assert (t.scatter, t.solver.diffusion_order, t.wall_relaxation, t.buoyancy) == ("plain", 2, False, "markers")
     assert scene.case_thermal("1a") == {} and scene.case_thermal("2a")["diffusion_order"] == 4
