@@ -58,7 +58,8 @@ Session 11: ``--save-state FILE.npz`` writes each run's model state (:func:`warp
 the nodal T, v, P, η, the clock) at every log, ``--resume-file FILE.npz`` starts every variant from such a state
 (a MIC state, so a variant needs only t ≈ 0.015-0.02 to settle instead of ≈ 0.05 from an Eulerian one); variant keys
 ``correction_from:previous`` (order 4's explicit part from the last T¹), ``fixed_wall_rows:interior`` (no correction
-in the three rows beside a fixed wall), ``velocity_interpolation:linp`` (the markers' v, :class:`warpmic.Model`), and
+in the three rows beside a fixed wall), ``buoyancy:nodes`` (the Stokes ρ from the cycle's nodal T⁰; ``buoyancy_patch:nodes``
+the probe's own patch of the same, :func:`grid_buoyancy`), ``velocity_interpolation:linp`` (the markers' v, :class:`warpmic.Model`), and
 in ``--frozen`` runs ``marker_velocity:spline`` (:func:`spline_advection`, RK4 through the bicubic spline of v, a
 probe of the bilinear sampling's error); ``--frozen`` also prints the end state's row means of T − T_saved beside
 the walls (:func:`row_means_against`), and of the mixed-order steady T. The session-11 baseline and its state:
@@ -83,6 +84,7 @@ from __future__ import annotations
 
 import argparse
 import math
+import re
 import time
 from pathlib import Path
 
@@ -465,7 +467,7 @@ def plot(files: list[str], path: str) -> list[dict]:
     for f in files:
         data = json.loads(Path(f).read_text())
         runs = data.get("runs") or [{"variant": "plain", "log": data["log"]}]
-        tag = Path(f).stem.split("2026-12-16")[-1]
+        tag = re.split(r"\d{4}-\d{2}-\d{2}", Path(f).stem)[-1]  # what follows the file's date
         for run in runs:
             series.append({"name": f"{run['variant']} {tag}".strip(), "t": [r["t"] for r in run["log"]],
                            "nusselt": [r["nusselt_error_percent"] for r in run["log"]],
