@@ -76,8 +76,8 @@ SCHEMES = {"backward_euler": 1.0, "crank_nicolson": 0.5}
 TRANSFERS = ("values", "increments", "subgrid")
 # ThermalSolver(fixed_wall_rows=...): the rows beside a fixed-temperature wall of diffusion_order=4
 FIXED_WALL_ROWS = {"one_sided": K.WALL_FIXED, "second_order": K.WALL_FIXED_PLAIN, "interior": K.WALL_FIXED_INTERIOR}
-CORRECTION_SOURCES = ("start", "previous")
-BUOYANCIES = ("markers", "nodes")  # TemperatureCycle(buoyancy=...): where the Boussinesq ρ(T) comes from  # TemperatureCycle(correction_from=...): the T of the explicit (L4 − L2) T
+CORRECTION_SOURCES = ("start", "previous")  # TemperatureCycle(correction_from=...): the T of the explicit (L4 − L2) T
+BUOYANCIES = ("markers", "nodes")  # TemperatureCycle(buoyancy=...): where the Boussinesq ρ(T) comes from
 SCATTERS = ("plain", "debiased")
 
 
@@ -368,7 +368,8 @@ class ThermalSolver:
             return self._solve(temperature, dt_arr, steady, rhocp, k, source, out, guess)
         if correction_source is not None and (correction_source.grid is not grid or correction_source.at != "nodes"):
             raise ValueError("correction_source must be a field at 'nodes' on the solver's grid")
-        corrected = self.correction(correction_source or temperature, conductivity=k, heat_source=source)
+        corrected = self.correction(temperature if correction_source is None else correction_source, conductivity=k,
+                                    heat_source=source)
         solution = self._solve(temperature, dt_arr, steady, rhocp, k, corrected, out, guess)
         if not steady:
             return solution
@@ -523,7 +524,8 @@ class TemperatureCycle:
     which at a steady state (T¹ = T¹_prev) is still L4 T = −H, but whose explicit part no longer reads the
     re-scattered markers (their smoothing beside the walls, a relative O(h²) error of δ⁴T⁰ in the boundary
     layers, enters the source with the weights 9/12 … 1/12 of the wall rows every step). The lag is one step:
-    an O(Δt) change of an O(h²) source.
+    an O(Δt) change of an O(h²) source. (Blankenbach 2a at 64², flow frozen: no change against ``"start"``,
+    benchmarks/results/README.md, session 11.)
     ``buoyancy``: where :class:`~warpmic.Model` takes the Boussinesq density ρ0 (1 − α (T − T0)) of the Stokes
     solve from, ``"markers"`` (default: ρ_m of each marker's T, scattered to the velocity nodes) or ``"nodes"``
     (:meth:`nodal_density`: from the cycle's own T⁰, the ``scatter`` of the markers where they are, walls
@@ -594,6 +596,9 @@ class TemperatureCycle:
         if buoyancy == "nodes" and varying:
             raise ValueError(f"buoyancy='nodes' needs one ρ0, α and reference temperature for every material; "
                              f"materials {[m.name for m in materials]} differ in {varying} (use buoyancy='markers')")
+        if buoyancy == "nodes" and grid.decomposition is not None and grid.decomposition.distributed:
+            raise ValueError("buoyancy='nodes' is not supported on a decomposed grid (a block's velocity nodes at its "
+                             "edges need the neighbour's T⁰); use buoyancy='markers'")
         self.buoyancy = buoyancy
         self._tables = {name: wp.array(v.astype(grid.dtype), dtype=grid.scalar, device=grid.device) for name, v in tables.items()}
         self._values = {name: float(v[0]) for name, v in tables.items()}
