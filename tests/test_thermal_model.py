@@ -370,12 +370,18 @@ def test_simulation_until_steady_stops_on_the_steady_state(tmp_path):
         wm.Simulation(plain, until_steady=1e-3)
 
 
-@pytest.mark.parametrize("scatter", ["plain", "debiased"])
+S11 = {"scheme": "backward_euler", "scatter": "debiased", "debias_weight": 1.0, "diffusion_order": 4,
+       "correction_from": "previous", "wall_relaxation": True, "buoyancy": "nodes"}
+
+
+@pytest.mark.parametrize("scatter", ["plain", "debiased", "s11"])
 def test_thermal_checkpoint_restarts_bit_for_bit(tmp_path, scatter):
     """A thermal model with a viscosity law checkpoints and continues as the uninterrupted run, bit for
     bit on the CPU: the checkpoint carries temperature_bc, the law (by name and parameters) and the nodal T
     (nodes no marker reaches keep the last T). Catches a restart that rebuilds a model without temperature,
-    with another scheme, with a constant viscosity or (``debiased``) with the plain scatter."""
+    with another scheme, with a constant viscosity or (``debiased``) with the plain scatter; ``s11``: the session-11
+    options (order 4 from the last T¹, which the checkpoint's nodal T must carry, the nodal buoyancy)."""
+    options = S11 if scatter == "s11" else {"scheme": "crank_nicolson", "scatter": scatter}
 
     def build():
         grid = wm.Grid(cells=(8, 8), extent=(1.0, 1.0), device="cpu", dtype=np.float64)
@@ -386,7 +392,7 @@ def test_thermal_checkpoint_restarts_bit_for_bit(tmp_path, scatter):
         markers.add_field("T", 1.0 - y + 0.05 * np.cos(np.pi * x) * np.sin(np.pi * y))
         return wm.Model(grid, markers, wm.Materials([fluid]), gravity=(0.0, -1.0e4), bc="free_slip",
                         temperature_bc={"top": 0.0, "bottom": 1.0, "left": "insulating", "right": "insulating"},
-                        thermal={"scheme": "crank_nicolson", "scatter": scatter}, stokes={"method": "direct"})
+                        thermal=options, stokes={"method": "direct"})
 
     whole = build()
     wm.Simulation(whole, stop_iteration=5, progress=False).run()
@@ -395,7 +401,9 @@ def test_thermal_checkpoint_restarts_bit_for_bit(tmp_path, scatter):
     resumed = wm.Simulation.restart(tmp_path / "run" / "checkpoints", steps=2, progress=False)
     assert resumed.model.temperature_bc == whole.temperature_bc and "temperature" in resumed.model.pipeline
     assert isinstance(resumed.model.materials[0].viscosity, wm.FrankKamenetskii)
-    assert resumed.model.thermal.scatter == scatter
+    assert resumed.model.thermal.scatter == options["scatter"]
+    assert (resumed.model.thermal.buoyancy, resumed.model.thermal.correction_from) == (
+        options.get("buoyancy", "markers"), options.get("correction_from", "start"))
     resumed.run()
     model = resumed.model
     assert model.iteration == 5 and model.time == whole.time
