@@ -132,9 +132,10 @@ def case_thermal(case: str) -> dict:
     (``wall_relaxation=True``) and the buoyancy from the cycle's nodal T⁰ (``buoyancy="nodes"``); the library's
     defaults (the plain scatter, order 2, marker buoyancy) for the isoviscous cases.
 
-    2a's MIC run at 64² (16 markers a cell, continued from a MIC state; benchmarks/results/README.md, session 11):
-    Nu (top, two-point) / v_rms +0.8 / −1.8 % (t = 0.105-0.123; 500-step windows +0.5…+1.1 / −1.75…−1.85 %),
-    against +2.7 / −1.8 % with order 2, no wall relaxation and marker buoyancy. Order 4 alone brings Nu in but
+    2a's MIC run at 64² (16 markers a cell; benchmarks/results/README.md, session 11): from the fourth-order Eulerian
+    state Nu (top, two-point) / v_rms +1.7 / −1.2 % over the last 200 steps to t = 0.09 (1000-step windows +1.2…+1.8 /
+    −0.7…−1.4 %); continued from the order-2 run's MIC state +0.8 / −1.8 %; against +2.7 / −1.8 % with order 2, no
+    wall relaxation and marker buoyancy. Order 4 alone brings Nu in but
     cools the interior (v_rms −3.3…−3.9 %); the wall relaxation keeps the heat the markers beside the hot wall take
     from it (with the flow frozen: ⟨T⟩ 0.7317 against the Eulerian 0.7320, 0.7303 without); the nodal buoyancy
     adds about +0.2 points to v_rms. 1a with the same options stays within 1 %."""
