@@ -91,6 +91,13 @@ METHOD_OPTIONS = {
     # Galerkin coarse levels with the divergence-preserving Raviart-Thomas transfers (session 10, round 2)
     "multigrid_rt0": dict(method="multigrid", coarse="galerkin_rt0"),
     "multigrid_rt0_al3": dict(method="multigrid", coarse="galerkin_rt0", augmentation=3.0),
+    # session 11: FGMRES cycles restarted where rounding parts the true residual from the estimate (gap_checks),
+    # and the inner CG to a relative tolerance instead of 4 fixed steps (inner_tolerance, capped at 50)
+    "multigrid_gap": dict(method="multigrid", gap_checks=True),
+    "multigrid_rt0_gap": dict(method="multigrid", coarse="galerkin_rt0", gap_checks=True),
+    "multigrid_rt0_tol1": dict(method="multigrid", coarse="galerkin_rt0", gap_checks=True, inner_tolerance=1e-1),
+    "multigrid_rt0_tol2": dict(method="multigrid", coarse="galerkin_rt0", gap_checks=True, inner_tolerance=1e-2),
+    "multigrid_rt0_tol3": dict(method="multigrid", coarse="galerkin_rt0", gap_checks=True, inner_tolerance=1e-3),
     "direct": dict(method="direct"),
 }
 RADIUS = {2: 0.05, 3: 0.075}  # 6.4 cells at 128², 2.4 cells at 32³
@@ -119,7 +126,10 @@ def solve_case(dim: int, n: int, count: int, contrast: float, method: str, devic
     try:
         with warnings.catch_warnings():
             warnings.simplefilter("ignore", wm.stokes.StokesFloorWarning)
-            sol = wm.solve_stokes(grid, viscosity=scene.viscosity, density=scene.density, rtol=rtol, **options)
+            solver = wm.StokesSolver(grid, rtol=rtol, **options)  # solve_stokes' steps, keeping the preconditioner
+            sol = solver.solve(scene.viscosity, density=scene.density)
+        # velocity solves (deflated V-cycles with their corrections) applied by the FGMRES: the inner work
+        row["velocity_solves"] = getattr(getattr(solver, "preconditioner", None), "velocity_solves", "")
         row.update(converged=True, iterations=sol.iterations, seconds=sol.seconds, residual=sol.residual,
                    stop=sol.stop_reason, **reach_counts(sol.residuals), load=os.getloadavg()[0])
         return row, sol
@@ -215,8 +225,8 @@ def sphere_rows(args) -> list[dict]:
                 with warnings.catch_warnings():
                     warnings.simplefilter("ignore", wm.stokes.StokesFloorWarning)
                     try:
-                        sol = wm.solve_stokes(grid, method="multigrid", rtol=1e-8, viscosity=viscosity, density=density,
-                                              gravity=(0.0, 0.0, -1.0), **options)
+                        solver = wm.StokesSolver(grid, method="multigrid", rtol=1e-8, gravity=(0.0, 0.0, -1.0), **options)
+                        sol = solver.solve(viscosity, density=density)  # (solve_stokes, keeping the preconditioner)
                     except wm.StokesError as error:
                         row = dict(base, converged=False, iterations=error.iterations, seconds=float("nan"),
                                    residual=error.residuals[-1], stop="failed")
@@ -230,7 +240,8 @@ def sphere_rows(args) -> list[dict]:
                         _print(row)
                         continue
                 row = dict(base, converged=True, iterations=sol.iterations, seconds=sol.seconds, residual=sol.residual,
-                           stop=sol.stop_reason, speed=sinking_speed(sol, phi_z), **reach_counts(sol.residuals))
+                           stop=sol.stop_reason, speed=sinking_speed(sol, phi_z), **reach_counts(sol.residuals),
+                           velocity_solves=solver.preconditioner.velocity_solves)
                 if args.sphere_cost:
                     row.update(preconditioner_cost(grid, viscosity, density, options))
                 rows.append(row)
@@ -315,7 +326,7 @@ def _print(row: dict) -> None:
     print(f"{row['dim']}D n={row['n']:4d} sinkers={row['sinkers']:2d} Δη={row['contrast']:.0e} {row['method']:16s} "
           f"it={row['iterations']:4d} t={row['seconds']:7.2f}s res={row['residual']:.1e} {row['stop']:14s} "
           f"err_v={row.get('err_v', float('nan')):.1e} {row.get('it_1e-04', '')} {row.get('it_1e-06', '')} "
-          f"{row.get('options', '')}", flush=True)
+          f"{row.get('options', '')} vs={row.get('velocity_solves', '')}", flush=True)
 
 
 def write(rows: list[dict], args) -> Path:
@@ -325,7 +336,8 @@ def write(rows: list[dict], args) -> Path:
     meta = metadata(device)
     meta.update(dtype=args.dtype, rtol=1e-8, radius=RADIUS)
     keys = ["dim", "n", "sinkers", "contrast", "method", "converged", "iterations", "seconds", "residual", "stop", "err_v",
-            "speed", "options", "it_1e-04", "it_1e-06", "load", "restart", "step", "refresh_seconds", "inversions"]
+            "speed", "options", "it_1e-04", "it_1e-06", "load", "restart", "step", "refresh_seconds", "inversions",
+            "velocity_solves"]
     with open(stem.with_suffix(".csv"), "w", newline="") as f:
         for k, v in meta.items():
             f.write(f"# {k}: {v}\n")

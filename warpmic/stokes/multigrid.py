@@ -179,7 +179,7 @@ from .._kernels import stokes_kernels as K
 from .._kernels.krylov_kernels import normalise_kernel
 from ..grid import Grid, lattice
 from . import _tape as tape
-from .krylov import correct, givens
+from .krylov import combine, correct, givens
 from .graph import chebyshev_coefficients, chebyshev_smooth
 from . import fused as fused_sweeps
 from . import fssa_schur
@@ -585,7 +585,13 @@ class MultigridPreconditioner:
     the divergence-preserving Raviart-Thomas prolongation and its restriction, in the products and the cycle's
     transfers; nested levels only: even cell counts down to the coarsest level). ``augmentation``: γ ≥ 0 of the
     augmented-Lagrangian velocity blocks A + γ G diag(η_n) Gᵀ and the shifted Schur diagonal Ŝ⁻¹ − γ h_min
-    (module doc; 0, the default: the plain preconditioner)."""
+    (module doc; 0, the default: the plain preconditioner). ``inner_tolerance`` τ (default None: a fixed count):
+    the inner CG on the velocity block runs in every application until ‖b − A x‖_{D⁻¹} ≤ τ ‖b‖_{D⁻¹} (D the block's
+    diagonal: ‖r‖²_{D⁻¹} = Σ r_i² / D_ii, so the rows of a stiff body, D ∝ η, do not outweigh the fluid's), at most
+    ``inner_iterations`` steps (default 50 with τ), each one velocity solve (the deflated, edge-corrected V-cycle,
+    replayed from its own tape / CUDA graph); a host read of ‖r‖² per step, so the application itself is not
+    captured. ``velocity_solves`` counts the velocity solves applied (either mode), the honest cost measure when
+    the count per application varies."""
 
     schur = "lumped"  # class defaults, for subclasses that build their levels without this __init__
     schur_cycles = 4  # (the distributed preconditioner of warpmic.parallel)
@@ -600,6 +606,8 @@ class MultigridPreconditioner:
     augmentation = 0.0  # the augmented-Lagrangian γ (module doc; the distributed preconditioner keeps 0)
     _inverted_fssa = None  # the coarsest level's FSSA term when its inverse was computed (fssa_schur.coarse_term)
     _galerkin = None  # the Galerkin coarse matrices (.galerkin.GalerkinHierarchy) with coarse="galerkin"
+    inner_tolerance = None  # the inner CG's relative tolerance (None: a fixed count; the distributed one keeps None)
+    velocity_solves = 0  # velocity solves (V-cycles with their corrections) applied so far, every application's
 
     def __init__(self, system: StokesSystem, *, smoothing_steps: int = 4, coarsest_size: int = 1500,
                  max_levels: int = 20, eigen_iterations: int = 20, viscosity_mean: str = "arithmetic",
@@ -608,7 +616,17 @@ class MultigridPreconditioner:
                  use_cuda_graph: bool = True, precision: str = "working", fused: bool = False,
                  reuse_tolerance: float = 0.1, schur: str = "lumped", schur_cycles: int = 4,
                  schur_fssa: bool | str = True, edge_blocks: bool = True, coarse: str = "rediscretised",
-                 augmentation: float = 0.0) -> None:
+                 augmentation: float = 0.0, inner_tolerance: float | None = None) -> None:
+        if inner_tolerance is not None:
+            inner_tolerance = float(inner_tolerance)
+            if not (0.0 < inner_tolerance < 1.0):
+                raise ValueError(f"inner_tolerance must be in (0, 1) or None, got {inner_tolerance!r}")
+            if use_cuda_graph == "solve":
+                raise ValueError("inner_tolerance reads the inner residual on the host each step, which a captured FGMRES "
+                                 "block (use_cuda_graph='solve') cannot; use use_cuda_graph=True")
+        self.inner_tolerance = inner_tolerance
+        self.velocity_solves = 0
+        self._velocity_tape = self._velocity_graph = None
         self.augmentation = _check_augmentation(augmentation, system, fused=fused, schur=schur)
         if coarse not in COARSE:
             raise ValueError(f"coarse must be one of {COARSE}, got {coarse!r}")
@@ -833,6 +851,7 @@ class MultigridPreconditioner:
                 self._setup_edge_blocks()
                 self._edge_eta = {at: v.copy() for at, v in eta.items()}
         self._tape = None  # the recorded launches carry this refresh's Chebyshev coefficients
+        self._velocity_tape = self._velocity_graph = None  # (inner_tolerance's velocity solve: the same)
         baked = (self.deflation_setups, self._deflation is None, not fssa_schur.applies(self),
                  tuple(level.system.fssa_band_key() for level in self.levels),  # FSSA band lists (their launch sizes)
                  self.edge_setups, self._edge is None)
@@ -1207,9 +1226,13 @@ class MultigridPreconditioner:
         r, z, p, q = self._cg
         rho, rho_new, pq = self._cg_scalars
         inner = lambda a, b, out: tape.run(lambda: wp.utils.array_inner(a, b, out=out))  # noqa: E731
+        tolerance = self.inner_tolerance  # None: the fixed, recordable count; else host reads of ‖r‖² each step
+        solve = self._velocity_solve if tolerance is None else self._velocity_replayed
         tape.run(lambda: wp.copy(r, top.b))
         tape.run(x.zero_)
-        self._velocity_solve()
+        if tolerance is not None:
+            target = tolerance**2 * self._scaled_square(r, z, pq)
+        solve()
         tape.run(lambda: wp.copy(p, top.x))
         inner(r, p, rho)
         steps = self.inner_iterations if steps is None else steps
@@ -1219,8 +1242,10 @@ class MultigridPreconditioner:
             tape.launch(step, dim=n, inputs=[rho, pq, p, q, x, r], device=dev)
             if k == steps - 1:
                 break
+            if tolerance is not None and not self._scaled_square(r, z, pq) > target:  # (NaN stops too: FGMRES sees it)
+                break
             tape.run(lambda: wp.copy(top.b, r))
-            self._velocity_solve()
+            solve()
             tape.run(lambda: wp.copy(z, top.x))
             inner(r, z, rho_new)
             tape.launch(direction, dim=n, inputs=[rho_new, rho, z, p], device=dev)
@@ -1241,12 +1266,61 @@ class MultigridPreconditioner:
             self._zv = wp.zeros(self.system.velocity_size, dtype=self.system.grid.scalar, device=self.system.grid.device)
         return self._zv
 
+    def _scaled_square(self, r: wp.array, work: wp.array, out: wp.array) -> float:
+        """rᵀ D⁻¹ r on the fine level (D: the velocity block's diagonal; ``work`` and ``out`` scratch): the inner
+        CG's stopping norm, in which a stiff body's rows (D ∝ η) weigh as much as the fluid's."""
+        sc = self.system.grid.scalar
+        top = self.levels[0]
+        wp.launch(K.vector_kernels(sc).scale_into, dim=r.shape[0], inputs=[r, top.inv_diag, work], device=r.device)
+        wp.utils.array_inner(r, work, out=out)
+        return float(out.numpy()[0])
+
+    def _velocity_replayed(self) -> None:
+        """:meth:`_velocity_solve`, replayed from its own recording (CPU tape / CUDA graph; ``inner_tolerance``,
+        whose CG loop reads the host between solves) and counted in ``velocity_solves``."""
+        self.velocity_solves += 1
+        self._recorded(self._velocity_solve, "_velocity_tape", "_velocity_graph")
+
+    def _recorded(self, operation, tape_name: str, graph_name: str) -> None:
+        """``operation()`` (a fixed launch sequence) recorded at its first call and replayed after: on the CPU
+        as a tape (attribute ``tape_name``), on the GPU as a CUDA graph (``graph_name``; plain launches inside an
+        outer capture or where capture failed). Refresh drops both recordings."""
+        if self._use_tape:  # CPU: replay the recorded launches (module doc of ._tape)
+            commands = getattr(self, tape_name)
+            if commands is None:
+                commands = []
+                with tape.recording(commands):
+                    operation()
+                setattr(self, tape_name, commands)
+            else:
+                for command in commands:
+                    command()
+        elif self._use_graph and not self.system.grid.device.is_capturing:  # else: part of an outer capture
+            if getattr(self, graph_name) is None:
+                operation()  # load modules outside the capture
+                try:
+                    with wp.ScopedCapture(device=self.system.grid.device) as capture:
+                        operation()
+                    setattr(self, graph_name, capture.graph)
+                except Exception as error:  # capture is an optimisation: fall back to plain launches
+                    warnings.warn(f"multigrid: CUDA graph capture failed ({error}); launching kernels one by one")
+                    self._use_graph = False
+            if getattr(self, graph_name) is not None:
+                wp.capture_launch(getattr(self, graph_name))
+            else:
+                operation()
+        else:
+            operation()
+
     @property
     def inner_iterations(self) -> int:
         """Velocity-block iterations per application: the option, or by default 4 when two or more
         stiff bodies are deflated (the deflated cycle inside CG; measured, module doc) and 1
         otherwise (one body: the deflated cycle alone is cheaper, sphere 32³ at 1e6: 23 iterations
-        against 18 with CG at 5.5 times the cost per iteration)."""
+        against 18 with CG at 5.5 times the cost per iteration). With ``inner_tolerance``: the cap of
+        the inner CG (the option, default 50, at least 2: the application is not a fixed map)."""
+        if self.inner_tolerance is not None:
+            return max(2, 50 if self._inner_option is None else self._inner_option)
         if self._inner_option is not None:
             return self._inner_option
         return 4 if self._deflation is not None and self._deflation["bodies"] >= 2 else 1
@@ -1254,37 +1328,18 @@ class MultigridPreconditioner:
     def apply(self, src: wp.array, dst: wp.array) -> None:
         """dst = P⁻¹ src."""
         wp.copy(self.input, src)
-        if self._use_tape:  # CPU: replay the recorded launches (module doc of ._tape)
-            if self._tape is None:
-                commands = []
-                with tape.recording(commands):
-                    self._apply_fixed()
-                self._tape = commands
-            else:
-                for command in self._tape:
-                    command()
-        elif self._use_graph and not self.system.grid.device.is_capturing:  # else: part of an outer capture
-            if self._graph is None:
-                self._apply_fixed()  # load modules outside the capture
-                try:
-                    with wp.ScopedCapture(device=self.system.grid.device) as capture:
-                        self._apply_fixed()
-                    self._graph = capture.graph
-                except Exception as error:  # capture is an optimisation: fall back to plain launches
-                    warnings.warn(f"multigrid: CUDA graph capture failed ({error}); launching kernels one by one")
-                    self._use_graph = False
-            if self._graph is not None:
-                wp.capture_launch(self._graph)
-            else:
-                self._apply_fixed()
-        else:
+        if self.inner_tolerance is not None:  # host reads inside: plain launches around the replayed velocity solves
             self._apply_fixed()
+        else:
+            self._recorded(self._apply_fixed, "_tape", "_graph")
+        if self.inner_tolerance is None:
+            self.velocity_solves += self.inner_iterations
         wp.copy(dst, self.output)
 
 
 def fgmres(apply_K, apply_M, b: wp.array, x: wp.array, *, atol: float, restart: int, max_iterations: int,
            r0: float, history: list[float], flexible: bool = True, floor=None, workspace: dict | None = None,
-           first_direction: wp.array | None = None, allreduce=None) -> int:
+           first_direction: wp.array | None = None, allreduce=None, gap_checks: bool = False) -> int:
     """Right-preconditioned GMRES(restart) for K x = b from x = 0 (x is overwritten).
 
     ``apply_K(src, dst)``: dst = K src; ``apply_M(src, dst)``: dst ≈ K⁻¹ src. ``flexible`` (FGMRES,
@@ -1304,6 +1359,16 @@ def fgmres(apply_K, apply_M, b: wp.array, x: wp.array, *, atol: float, restart: 
 
     ``allreduce(values)``: sums a numpy array of partial dot products over MPI ranks (the domain
     decomposition of :mod:`warpmic.parallel`, whose vectors hold zeros in their halos); None: one rank.
+
+    ``gap_checks`` (flexible only): measure the true residual ‖b − K x_j‖ of the cycle's iterate each time the
+    estimate falls a further factor √10 below 1e-2 of the cycle's start, and restart from that iterate once the true
+    residual exceeds 1.5 × the estimate. In exact arithmetic the two are equal; in floating point they part where
+    the products K z_j lose ε ‖|K| |z_j|‖ to cancellation, and stiff bodies make the preconditioned vectors large
+    (Δη = 1e6: ‖z_j‖ ~ 1e3 from the Schur diagonal's η-scaled pressure, whose gradient the velocity part cancels), so
+    the true residual of a cycle stops near 1e-6 while its estimate runs on to rtol (3D 16³, 8 sinkers: estimate
+    4.8e-9, true 5e-7 after 21 iterations). Iterations past that point are lost; the restart's new basis, of vectors
+    scaled to the small residual, carries the rest. A check costs one K product and x + Z y (no preconditioner
+    application); the history's entry of a gap restart is the true residual.
     """
     if first_direction is not None and not flexible:
         raise ValueError("fgmres: first_direction needs the flexible variant")
@@ -1322,6 +1387,7 @@ def fgmres(apply_K, apply_M, b: wp.array, x: wp.array, *, atol: float, restart: 
             a = workspace[name] = wp.zeros(shape, dtype=sc, device=dev)  # zeros: 0·y terms must not meet NaN garbage
         return a
 
+    gap_checks = bool(gap_checks) and flexible
     V = buffer("V", (restart + 1, n))  # the basis, one row per vector
     Z = buffer("Z", (restart if flexible else 1, n))
     w = buffer("w", n)
@@ -1367,6 +1433,8 @@ def fgmres(apply_K, apply_M, b: wp.array, x: wp.array, *, atol: float, restart: 
         g[0] = beta
         g_hist = [beta]
         k = 0
+        check_below = 1.0e-2 * beta  # gap_checks: the estimate at which the true residual is measured next
+        gap = False
         for j in range(restart):
             z = Z[j] if flexible else Z[0]
             if j == 0 and first_direction is not None:
@@ -1390,22 +1458,47 @@ def fgmres(apply_K, apply_M, b: wp.array, x: wp.array, *, atol: float, restart: 
             if early_restarts and j >= 10 and res > 0.99 * g_hist[j - 10]:
                 break  # stagnating: look at the true residual, which may be at the rounding floor
             g_hist.append(res)
-        y = np.linalg.solve(np.triu(H[:k, :k]), g[:k]) if k > 0 else np.zeros(0)
-        if not np.all(np.isfinite(y)):
-            break
-        correct(x, y, V, Z, w, apply_M, flexible)  # x += Z y, or M (V y)
-        apply_K(x, w)  # restart from the true residual
-        r = V[0]
-        wp.launch(axpby, dim=n, inputs=[sc(1.0), b, sc(-1.0), w, r], device=dev)
-        beta = math.sqrt(dot(r))
+            if gap_checks and res <= check_below and j + 1 < restart:
+                check_below = res / math.sqrt(10.0)
+                true = _trial_residual(x, H, g, k, Z, w, b, apply_K, buffer("trial", n), dot, axpby)
+                if true > 1.5 * res:  # rounding has parted the estimate from the iterate: restart from it
+                    wp.copy(x, workspace["trial"])
+                    wp.copy(V[0], w)
+                    beta, gap = true, True
+                    history[-1] = true / r0
+                    break
+        if gap:
+            r = V[0]
+        else:
+            y = np.linalg.solve(np.triu(H[:k, :k]), g[:k]) if k > 0 else np.zeros(0)
+            if not np.all(np.isfinite(y)):
+                break
+            correct(x, y, V, Z, w, apply_M, flexible)  # x += Z y, or M (V y)
+            apply_K(x, w)  # restart from the true residual
+            r = V[0]
+            wp.launch(axpby, dim=n, inputs=[sc(1.0), b, sc(-1.0), w, r], device=dev)
+            beta = math.sqrt(dot(r))
         if not math.isfinite(beta):
             break
         if floor is not None and beta <= floor(x):
             break
         # after a stagnation restart that was not at the floor, give the next cycle its full length
-        # (GMRES plateaus before stiff-inclusion modes are resolved)
-        early_restarts = floor is not None and not (k < restart and res > atol and total < max_iterations and early_restarts)
+        # (GMRES plateaus before stiff-inclusion modes are resolved); a gap restart keeps the setting
+        if not gap:
+            early_restarts = floor is not None and not (k < restart and res > atol and total < max_iterations and early_restarts)
     return total
+
+
+def _trial_residual(x: wp.array, H: np.ndarray, g: np.ndarray, k: int, Z: wp.array, w: wp.array, b: wp.array,
+                    apply_K, trial: wp.array, dot, axpby) -> float:
+    """fgmres' gap check: trial = x + Z[:k] y_k (the cycle's current iterate), w = b − K trial; returns ‖w‖."""
+    sc = b.dtype
+    y = np.linalg.solve(np.triu(H[:k, :k]), g[:k])
+    wp.copy(trial, x)
+    combine(Z, y, trial)
+    apply_K(trial, w)
+    wp.launch(axpby, dim=b.shape[0], inputs=[sc(1.0), b, sc(-1.0), w, w], device=b.device)
+    return math.sqrt(dot(w))
 
 
 def default_restart(size: int, itemsize: int, *, flexible: bool = False, budget_bytes: float = 24.0e9) -> int:
@@ -1418,7 +1511,7 @@ def default_restart(size: int, itemsize: int, *, flexible: bool = False, budget_
 _PRECONDITIONER_OPTIONS = ("smoothing_steps", "coarsest_size", "viscosity_mean", "cycle", "chebyshev_interval",
                            "eigen_iterations", "inner_iterations", "smoothing_growth", "deflate", "use_cuda_graph",
                            "precision", "fused", "reuse_tolerance", "schur", "schur_cycles", "schur_fssa", "edge_blocks",
-                           "coarse", "augmentation")
+                           "coarse", "augmentation", "inner_tolerance")
 
 
 def preconditioner_options(options: dict) -> dict:
@@ -1428,7 +1521,8 @@ def preconditioner_options(options: dict) -> dict:
 
 def solve_multigrid(system: StokesSystem, x: wp.array, *, r0: float, rtol: float, max_iterations: int | None = None,
                     restart: int | None = None, preconditioner: MultigridPreconditioner | None = None,
-                    gram_schmidt: str = "classical", check_every: int = 1, **options) -> tuple[int, list[float], str | None]:
+                    gram_schmidt: str = "classical", check_every: int = 1, gap_checks: bool = False,
+                    **options) -> tuple[int, list[float], str | None]:
     """FGMRES + V-cycle (module doc) from x: x ← x + δ, K δ = F(x). ``options``: those of
     :class:`MultigridPreconditioner` (ignored when a built ``preconditioner`` is passed).
     A vector left in ``preconditioner.workspace["direction"]`` is this solve's first search
@@ -1438,7 +1532,8 @@ def solve_multigrid(system: StokesSystem, x: wp.array, *, r0: float, rtol: float
     ``check_every`` > 1 (classical only): the FGMRES scalars stay on the device and the host checks
     convergence once per block of that many iterations (:func:`.krylov.fgmres_blocked`: the same
     iterates bit for bit on the CPU); with ``use_cuda_graph="solve"`` each block is one CUDA graph
-    (default 10 iterations a block)."""
+    (default 10 iterations a block). ``gap_checks`` (classical, ``check_every=1``, flexible outer iterations):
+    restart a cycle whose true residual has parted from its estimate (:func:`fgmres`; refused elsewhere by name)."""
     from . import krylov
 
     if gram_schmidt not in krylov.GRAM_SCHMIDT:
@@ -1473,6 +1568,12 @@ def solve_multigrid(system: StokesSystem, x: wp.array, *, r0: float, rtol: float
 
     outer = fgmres if gram_schmidt == "classical" else krylov.fgmres
     blocked = krylov.blocked_options(system, preconditioner, gram_schmidt, check_every, options.get("use_cuda_graph", True))
+    if gap_checks not in (True, False):
+        raise ValueError(f"gap_checks must be True or False, got {gap_checks!r}")
+    if gap_checks and (blocked or gram_schmidt != "classical"):
+        raise ValueError("gap_checks needs gram_schmidt='classical' and check_every=1 (the host-checked FGMRES)")
+    if gap_checks:
+        outer = functools.partial(fgmres, gap_checks=True)
     if blocked:
         outer = functools.partial(krylov.fgmres_blocked, **blocked)
     iterations = outer(apply_K, preconditioner.apply, b, delta, atol=0.5 * rtol * r0, restart=min(restart, max_iterations),
