@@ -106,13 +106,14 @@ def test_trial_residual_is_b_minus_K_of_x_plus_Z_y(device):
 
 
 def _solve16(**options):
+    """3D 16³, 8 sinkers at Δη = 1e6, RT0 Galerkin levels, rtol 1e-8: (solution, solver, spec, grid)."""
     scene = MultiSinker(3, 8, contrast=1e6, radius=0.075, seed=0)
     grid = wm.Grid((16,) * 3, (1.0,) * 3, device="cpu")
-    spec = dict(viscosity=scene.viscosity, density=scene.density)
+    solver = wm.StokesSolver(grid, rtol=1e-8, max_iterations=60, coarse="galerkin_rt0", **options)
     with warnings.catch_warnings():
         warnings.simplefilter("ignore", StokesFloorWarning)
-        sol = wm.solve_stokes(grid, rtol=1e-8, max_iterations=60, coarse="galerkin_rt0", **options, **spec)
-    return sol, spec, grid
+        sol = solver.solve(scene.viscosity, density=scene.density)
+    return sol, solver, dict(viscosity=scene.viscosity, density=scene.density), grid
 
 
 def _independent(sol, spec, grid) -> float:
@@ -128,8 +129,8 @@ def test_gap_checks_restart_where_the_estimate_leaves_the_true_residual():
     entry is the true residual, so no estimate lies 100 times below a later entry), the residual recomputed with
     the assembled K (tests/test_stokes_multisinker.py). Catches a gap check that never fires (28 and the jump),
     one that restarts from a stale iterate (its residual, or its count)."""
-    rt0, spec, grid = _solve16()
-    gap, _, _ = _solve16(gap_checks=True)
+    rt0, _, spec, grid = _solve16()
+    gap, _, _, _ = _solve16(gap_checks=True)
     rt0_history, history = np.asarray(rt0.residuals), np.asarray(gap.residuals)
     low = int(np.argmax(rt0_history <= 5e-9))  # the plain FGMRES's signature
     assert rt0_history[low] <= 5e-9 and rt0_history[low + 1:].max() > 100 * rt0_history[low]
@@ -147,14 +148,7 @@ def test_3d_multisinker_inner_tolerance_count():
     catches a tolerance that is ignored (the cap: 50 an application), compared on the unsquared norm (τ = 0.1
     in effect: about 4 an application) or stopping a step late, and an outer count that the inexact inner solve
     spoils (more than 30)."""
-    scene = MultiSinker(3, 8, contrast=1e6, radius=0.075, seed=0)
-    grid = wm.Grid((16,) * 3, (1.0,) * 3, device="cpu")
-    spec = dict(viscosity=scene.viscosity, density=scene.density)
-    solver = wm.StokesSolver(grid, rtol=1e-8, max_iterations=60, coarse="galerkin_rt0", gap_checks=True,
-                             inner_tolerance=1e-2)
-    with warnings.catch_warnings():
-        warnings.simplefilter("ignore", StokesFloorWarning)
-        sol = solver.solve(spec["viscosity"], density=spec["density"])
+    sol, solver, spec, grid = _solve16(gap_checks=True, inner_tolerance=1e-2)
     assert sol.residual <= max(1e-8, sol.floor)
     assert _independent(sol, spec, grid) <= max(1e-8, sol.floor) * 1.01
     assert sol.iterations <= 30, sol.iterations
