@@ -25,6 +25,11 @@ outside the clock):
   ``augmentation=3``;
 - ``multigrid_al1`` / ``multigrid_al3``: the default with the augmented-Lagrangian velocity blocks,
   ``augmentation`` γ = 1 / 3 (A + γ G diag(η_n) Gᵀ on every level, Schur diagonal Ŝ⁻¹ − γ h_min; session 10);
+- ``multigrid_gap`` / ``multigrid_rt0_gap``: the default / RT0 levels with ``gap_checks=True`` (FGMRES cycles restarted
+  where rounding parts the true residual from the estimate; session 11); ``multigrid_rt0_tol1`` / ``_tol2`` / ``_tol3``:
+  RT0 levels, gap checks and the inner CG to ``inner_tolerance`` 1e-1 / 1e-2 / 1e-3 (D⁻¹-weighted residual, capped at
+  50 steps) instead of 4 fixed steps. Every row records ``velocity_solves`` (the preconditioner's count of deflated
+  V-cycles with their corrections: the inner work that a count of outer iterations hides);
 - ``direct``: scipy's sparse LU, where it fits (2D up to 256², 3D up to 24³), the reference for
   the velocity error ``err_v`` = max |v − v_direct| / max |v_direct| of each iterative row.
 
