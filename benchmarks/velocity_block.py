@@ -15,6 +15,9 @@ right-hand side (the sinkers' buoyancy; A the velocity block):
 - ``lam``: each level's λ_max(D⁻¹A) estimate (``eigen_iterations`` power iterations), which the Chebyshev
   smoother's interval scales.
 
+``--modes``: where the error of 25 stationary applications lies (:func:`error_classes`: far from the bodies, near,
+on their faces, inside; shares of ‖e‖² and of the energy).
+
 ``--outer``: also the outer FGMRES count of the whole Stokes solve when each preconditioner application solves
 the velocity block by this CG to ``--inner-rtol`` (default 1e-8: near exact), against the library's configuration
 (4 fixed CG steps) on the same system, with the V-cycles each took. That splits the velocity part of the outer
@@ -166,6 +169,52 @@ def outer_solve(system: StokesSystem, preconditioner: MultigridPreconditioner, *
     return iterations, history, time.perf_counter() - t0
 
 
+def error_classes(mg: MultigridPreconditioner, f: wp.array, *, steps: int = 25) -> list[dict]:
+    """Where the error of ``steps`` stationary applications (:func:`stationary`'s iteration) lies: against u* (CG to
+    1e-12), per class of velocity node (far from the stiff cells, within 3 cells, within 1, on a face between a stiff
+    and a soft cell, inside): the node count, the share of ‖e‖² and of eᵀAe (summed e_i (Ae)_i), and the rms e."""
+    from scipy.ndimage import binary_dilation
+
+    system, top = mg.system, mg.levels[0]
+    ops = _Vectors(system)
+    exact = wp.zeros_like(f)
+    pcg(mg, f, exact, rtol=1e-12, max_iterations=400, ops=ops)
+    u, r, z = (wp.zeros_like(f) for _ in range(3))
+    wp.copy(r, f)
+    for _ in range(steps):
+        apply_m(mg, r, z)
+        ops.lin(1.0, z, 1.0, u, u)
+        top.apply_A(u, r, alpha=-1.0, y=f, beta=1.0)
+    error = wp.zeros_like(f)
+    ops.lin(1.0, exact, -1.0, u, error)
+    action = wp.zeros_like(f)
+    top.apply_A(error, action)
+    e, ae = error.numpy(), action.numpy()
+    eta = system.eta_np["centers"]
+    stiff = eta > np.sqrt(eta.min() * eta.max())
+    marks = [(binary_dilation(stiff, iterations=3), 1), (binary_dilation(stiff, iterations=1), 2)]
+    classes = []
+    for d in range(3):
+        shape = system.shapes[d]
+
+        def faces(mask: np.ndarray) -> tuple[np.ndarray, np.ndarray]:  # the cells on either side of each d-face
+            padded = np.pad(mask, [(1, 1) if a == d else (0, 0) for a in range(3)])
+            return np.take(padded, range(shape[d]), axis=d), np.take(padded, range(1, shape[d] + 1), axis=d)
+
+        c = np.zeros(shape, dtype=int)
+        for mask, value in marks:
+            lo, hi = faces(mask)
+            c[lo | hi] = value
+        lo, hi = faces(stiff)
+        c[lo ^ hi], c[lo & hi] = 3, 4
+        classes.append(c.ravel())
+    classes = np.concatenate(classes)
+    names = ("far", "within 3 cells", "within 1 cell", "stiff-soft face", "inside")
+    return [dict(cls=name, nodes=int((classes == k).sum()), e2=float((e[classes == k] ** 2).sum() / (e**2).sum()),
+                 energy=float((e * ae)[classes == k].sum() / (e * ae).sum()),
+                 rms=float(np.sqrt((e[classes == k] ** 2).mean()))) for k, name in enumerate(names)]
+
+
 def first_reach(history, threshold: float) -> int:
     h = np.asarray(history)
     return int(np.argmax(h <= threshold)) if np.any(h <= threshold) else -1
@@ -185,6 +234,7 @@ def main() -> None:
     parser.add_argument("--outer", action="store_true", help="the outer count with a near-exact velocity solve")
     parser.add_argument("--inner-rtol", type=float, default=1e-8)
     parser.add_argument("--library-outer", action="store_true", help="with --outer: also the library's 4-step inner CG")
+    parser.add_argument("--modes", action="store_true", help="where the error of 25 stationary applications lies")
     parser.add_argument("--suffix", default="")
     args = parser.parse_args()
     wp.init()
@@ -220,6 +270,12 @@ def main() -> None:
         print({k: v for k, v in row.items()}, flush=True)
         print("  cg history", " ".join(f"{h:.1e}" for h in history), flush=True)
         print("  stationary ratios", " ".join(f"{q:.3f}" for q in ratios), flush=True)
+        if args.modes:
+            for c in error_classes(mg, f):
+                print(f"  error {c['cls']:16s} nodes {c['nodes']:8d} |e|² {c['e2']:.3f} eᵀAe {c['energy']:.3f} "
+                      f"rms {c['rms']:.2e}", flush=True)
+                row[f"e2_{c['cls'].replace(' ', '_')}"] = c["e2"]
+                row[f"energy_{c['cls'].replace(' ', '_')}"] = c["energy"]
         if args.outer:
             del mg
             pc = ToleranceInner(system, inner_rtol=args.inner_rtol, **options)
