@@ -531,8 +531,8 @@ class TemperatureCycle:
     (:meth:`nodal_density`: from the cycle's own T⁰, the ``scatter`` of the markers where they are, walls
     imposed, averaged to the velocity nodes; one material's ρ0, α, T0, or several with the same ones). The plain
     tent scatter of ρ_m smooths the thin boundary layers' buoyancy as the plain scatter smooths their T⁰; with
-    ``"nodes"`` the flow is driven by the T the energy equation sees (as an Eulerian scheme's is). Costs one more
-    T⁰ scatter a step.
+    ``"nodes"`` the flow is driven by the T the energy equation sees (as an Eulerian scheme's is); the step then
+    reuses that T⁰ (no second scatter).
     ``shear_heating``: add H_s = 2η ε̇'_ij ε̇'_ij to H, ``adiabatic_heating``: add H_a = α ρ0 T⁰ (v·g)
     (T in kelvin; explicit, from T⁰), each from the flow and viscosity :meth:`step` is given
     (:mod:`warpmic.heating`).
@@ -612,6 +612,7 @@ class TemperatureCycle:
             self.counters.setdefault("scatter_correction", wp.zeros(1, dtype=wp.float64, device=grid.device))
         self._marker: dict[str, wp.array] = {}
         self._nodal: dict[str, GridField] = {}
+        self._start_made = False  # nodal_density made the coming step's T⁰ (buoyancy="nodes")
         self._unknown = wp.zeros(3, dtype=wp.int32, device=grid.device)
         self.temperature = GridField(grid, "nodes")
         """T [K] at the basic nodes: after each step the grid solution T¹, before the first the marker scatter."""
@@ -673,9 +674,12 @@ class TemperatureCycle:
         """``buoyancy="nodes"``: overwrite ``fields[at]`` (the velocity nodes along which ``gravity`` acts, GridFields)
         with ρ0 (1 − α (T̄ − T0)) [kg/m³], T̄ the mean of the basic nodes around each velocity node of T⁰ =
         :meth:`start` at the markers' present places (:func:`~warpmic._kernels.thermal_kernels.nodal_boussinesq_kernel`).
-        Returns ``fields``."""
+        Returns ``fields``. That T⁰ is also the next :meth:`step`'s (made once a step): call this with the markers
+        where the step will find them (the Model's stage order: density before the temperature stage, advection
+        after)."""
         grid = self.grid
-        start = self.start(self._nodal_scratch("buoyancy"))
+        start = self.start(self._nodal_scratch("old"))
+        self._start_made = True
         kernel = K.nodal_boussinesq_kernel(grid.dim, grid.scalar)
         v = self._values
         for d, at in enumerate(("vx", "vy", "vz")[: grid.dim]):
@@ -785,7 +789,9 @@ class TemperatureCycle:
         the Stokes solve takes it) and ``gravity``: the flow of the step, read only by shear and
         adiabatic heating."""
         markers = self.markers
-        old = self.start(self._nodal_scratch("old"))
+        # T⁰: made by nodal_density for this step's buoyancy (the markers not moved since), else here
+        old = self._nodal_scratch("old") if self._start_made else self.start(self._nodal_scratch("old"))
+        self._start_made = False
         p = self._properties
         heat = self._heat(old, velocity, viscosity, gravity)
         previous = None
