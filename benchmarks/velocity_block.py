@@ -51,7 +51,7 @@ from warpmic.analytical import MultiSinker  # noqa: E402
 from warpmic.stokes.multigrid import MultigridPreconditioner, solve_multigrid  # noqa: E402
 from warpmic.stokes.system import StokesSystem  # noqa: E402
 from _common import device_tag, metadata, write_table  # noqa: E402
-from multisinker import RADIUS  # noqa: E402
+from multisinker import RADIUS, reach_counts  # noqa: E402
 
 RESULTS = ROOT / "benchmarks" / "results"
 
@@ -216,8 +216,8 @@ def error_classes(mg: MultigridPreconditioner, f: wp.array, *, steps: int = 25) 
 
 
 def first_reach(history, threshold: float) -> int:
-    h = np.asarray(history)
-    return int(np.argmax(h <= threshold)) if np.any(h <= threshold) else -1
+    """The first iteration at or below ``threshold`` (-1: never): multisinker.py's :func:`reach_counts`."""
+    return reach_counts(history, (threshold,))[f"it_{threshold:.0e}"]
 
 
 def main() -> None:

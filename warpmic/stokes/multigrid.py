@@ -1329,10 +1329,9 @@ class MultigridPreconditioner:
         """dst = P⁻¹ src."""
         wp.copy(self.input, src)
         if self.inner_tolerance is not None:  # host reads inside: plain launches around the replayed velocity solves
-            self._apply_fixed()
+            self._apply_fixed()  # (counts its velocity solves itself)
         else:
             self._recorded(self._apply_fixed, "_tape", "_graph")
-        if self.inner_tolerance is None:
             self.velocity_solves += self.inner_iterations
         wp.copy(dst, self.output)
 
