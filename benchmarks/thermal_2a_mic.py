@@ -59,7 +59,7 @@ the nodal T, v, P, η, the clock) at every log, ``--resume-file FILE.npz`` start
 (a MIC state, so a variant needs only t ≈ 0.015-0.02 to settle instead of ≈ 0.05 from an Eulerian one); variant keys
 ``correction_from:previous`` (order 4's explicit part from the last T¹), ``fixed_wall_rows:interior`` (no correction
 in the three rows beside a fixed wall), ``buoyancy:nodes`` (the Stokes ρ from the cycle's nodal T⁰; ``buoyancy_patch:nodes``
-the probe's own patch of the same, :func:`grid_buoyancy`), ``velocity_interpolation:linp`` (the markers' v, :class:`warpmic.Model`), and
+the key of its first run, a probe patch since replaced by that option, same numbers bit for bit), ``velocity_interpolation:linp`` (the markers' v, :class:`warpmic.Model`), and
 in ``--frozen`` runs ``marker_velocity:spline`` (:func:`spline_advection`, RK4 through the bicubic spline of v, a
 probe of the bilinear sampling's error); ``--frozen`` also prints the end state's row means of T − T_saved beside
 the walls (:func:`row_means_against`), and of the mixed-order steady T. The session-11 baseline and its state:
@@ -112,6 +112,8 @@ def parse_options(text: str) -> dict:
 def build(scene, cells: int, start, options: dict, *, device: str, per_cell: int, stokes: str = "direct"):
     keys = ("transfer", "subgrid_diffusion", "scatter", "debias_weight", "wall_relaxation", "diffusion_order",
             "fixed_wall_rows", "correction_from", "buoyancy")
+    if options.get("buoyancy_patch") == "nodes":  # the first nodal-buoyancy run's probe patch: now the library's
+        options = {**options, "buoyancy": "nodes"}  # option, the same numbers bit for bit (checked at 16²)
     thermal = {k: options[k] for k in keys if k in options}  # explicit: {} is the library's cycle, not the case's
     model = scene.build("2a", cells, device=device, per_cell=options.get("per_cell", per_cell), courant=options.get("courant", scene.COURANT),
                         stokes={"method": "direct"} if stokes == "direct" else None, thermal=thermal, initial=start,
@@ -119,30 +121,7 @@ def build(scene, cells: int, start, options: dict, *, device: str, per_cell: int
                         viscosity_laws_at=options.get("viscosity_laws_at"))
     if "velocity_interpolation" in options:  # the marker advection's sampling of v (warpmic.Model's option)
         model.velocity_interpolation = options["velocity_interpolation"]
-    if options.get("buoyancy_patch") == "nodes":
-        grid_buoyancy(model)
     return model
-
-
-def grid_buoyancy(model) -> None:
-    """Probe patch (``buoyancy_patch:nodes``; the library's ``buoyancy:nodes``, ``thermal={"buoyancy": "nodes"}``, gives
-    the same numbers bit for bit, and is what the runs since use): after the model's density scatter, ρ at the v_y
-    nodes is replaced by 2a's Boussinesq 1 − T̄ (ρ0 = α = 1, T0 = 0), T̄ the mean of the two basic nodes beside
-    each v_y node of the cycle's T⁰ at the markers' present places (:meth:`TemperatureCycle.start`: the same
-    scatter, debiasing and wall values the temperature stage of the step will use), instead of the plain marker
-    scatter of ρ_m = 1 − T_m (a tent mean that smooths the thin layers' buoyancy as it did their T⁰)."""
-    import warpmic as wm
-
-    scratch = wm.GridField(model.grid, "nodes")
-    scatter_density = dict(model._stages)["scatter_density"]
-
-    def stage():
-        scatter_density()
-        T = model.thermal.start(scratch).numpy()
-        field = model._density_fields["vy"]
-        field.data.assign(1.0 - 0.5 * (T[:-1, :] + T[1:, :]))
-
-    model._stages = [(n, stage if n == "scatter_density" else f) for n, f in model._stages]
 
 
 def wall_nusselt(T: np.ndarray, h: float) -> dict:
