@@ -12,6 +12,7 @@
 #   bash benchmarks/gpu_session.sh w5b [seconds] # session 5: heat (1b/1c, stage cost, Busse), rheology, free surface
 #   bash benchmarks/gpu_session.sh w6a|w6b [s]   # session 6: the two calls of the lead's GPU run (see the parts)
 #   bash benchmarks/gpu_session.sh w8one [s]     # session 8: one call for issues 11, 13, 16 (heat, FSSA cost, sphere growth)
+#   bash benchmarks/gpu_session.sh w12 [s]       # session 12: 3D 8 sinkers ± RT0 ± coarse-level corrections (to 256³), 2a MIC 128², stage cost
 #   bash benchmarks/gpu_session.sh w11 [s]       # session 11: 3D 8 sinkers ± RT0 ± inner tolerance, 2a MIC 128² (scene's cycle), stage cost
 #   bash benchmarks/gpu_session.sh w10 [s]       # session 10: sphere ± Galerkin, 2a MIC 128² (nodes), stage cost, FSSA cost
 #   bash benchmarks/gpu_session.sh w9 [s]        # session 9: sphere ± Galerkin, thermal stage cost, FSSA cost
@@ -140,6 +141,18 @@ case "${1:-}" in
       --steady 1e-3 --max-seconds 50 --tag _gpu --busse-start-file benchmarks/results/thermal_busse1a_eulerian_cpu_float64_2026-12-16_24_T.npz 2>&1 | tee -a "$LOG" | tail -6
     timeout $(( $(left) - 10 )) python benchmarks/free_surface.py --device cuda --part case2 --cells 84 240 --dt-cap 50 --wall-limit $(( $(left) - 30 )) 2>&1 | tee -a "$LOG" | tail -8
     tar -C benchmarks/results -cf "$OUT/results_w8one.tar" $(cd benchmarks/results && ls | grep -E "(thermal|multisinker|free_surface)_.*(NVIDIA|cuda)")
+    ;;
+  w12)  # session 12: 3D 8 sinkers default / RT0 / RT0 + coarse-level corrections 32³-128³ (+256³), 2a MIC 128² (11), stage cost (11)
+    timeout $(( 9 * $(left) / 20 )) python benchmarks/multisinker.py --device cuda --methods multigrid,multigrid_rt0,multigrid_rt0_cc \
+      --cases 3:32:8:1e6,3:64:8:1e6,3:128:8:1e6 --restart 48 --suffix _s12_gpu 2>&1 | tee -a "$LOG" | tail -10
+    timeout $(( 2 * $(left) / 5 )) python benchmarks/multisinker.py --device cuda --methods multigrid_rt0_cc \
+      --cases 3:256:8:1e6 --restart 32 --suffix _s12_gpu256 2>&1 | tee -a "$LOG" | tail -4
+    timeout $(( 2 * $(left) / 3 )) python3 benchmarks/thermal_2a_mic.py --device cuda --stokes scene --cells 128 --steps 100000 \
+      --log-every 100 --max-seconds 80 --tag _s12_gpu_128 \
+      --start-file benchmarks/results/thermal_2a_eulerian_cpu_float64_2026-12-16_s8_order4_128_128_T.npz \
+      --variant s11_scene='scatter:debiased;debias_weight:1;viscosity_laws_at:nodes;diffusion_order:4;wall_relaxation:true;buoyancy:nodes' 2>&1 | tee -a "$LOG" | tail -8
+    timeout $(( $(left) - 15 )) python benchmarks/thermal.py --device cuda --no-blankenbach --stage-cost 2>&1 | tee -a "$LOG" | tail -6
+    tar -C benchmarks/results -cf "$OUT/results_w12.tar" $(cd benchmarks/results && ls | grep -E "(thermal|multisinker)_.*(NVIDIA|cuda)")
     ;;
   w11)  # session 11: 3D 8 sinkers default / RT0 / RT0 + inner tolerance (16; also runs the refactored graph path), 2a MIC 128² with the scene's cycle (11), stage cost (11)
     timeout $(( 2 * $(left) / 5 )) python benchmarks/multisinker.py --device cuda --methods multigrid,multigrid_rt0,multigrid_rt0_tol2 \

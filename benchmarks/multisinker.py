@@ -103,6 +103,9 @@ METHOD_OPTIONS = {
     "multigrid_rt0_tol1": dict(method="multigrid", coarse="galerkin_rt0", gap_checks=True, inner_tolerance=1e-1),
     "multigrid_rt0_tol2": dict(method="multigrid", coarse="galerkin_rt0", gap_checks=True, inner_tolerance=1e-2),
     "multigrid_rt0_tol3": dict(method="multigrid", coarse="galerkin_rt0", gap_checks=True, inner_tolerance=1e-3),
+    # session 12: the coarse Galerkin levels' own bodies (carried down) and strong pairs (coarse_corrections)
+    "multigrid_rt0_cc": dict(method="multigrid", coarse="galerkin_rt0", coarse_corrections=True),
+    "multigrid_galerkin_cc": dict(method="multigrid", coarse="galerkin", coarse_corrections=True),
     "direct": dict(method="direct"),
 }
 RADIUS = {2: 0.05, 3: 0.075}  # 6.4 cells at 128², 2.4 cells at 32³

@@ -298,6 +298,8 @@ class _Level:
         self.matrix = None  # a Galerkin level's operator (.galerkin.SparseMatrix), applied instead of the stencil
         self.augmentation = 0.0  # γ of this level's augmented velocity block A + γ G diag(η_n) Gᵀ (``augmentation``)
         self.rt0 = False  # transfers between this level and the finer one by the Raviart-Thomas weights (galerkin_rt0)
+        self.deflation = None  # a coarse level's own body deflation and strong pairs (``coarse_corrections``)
+        self.pairs = None
 
     def augment(self, gamma: float) -> None:
         """Make this level's velocity block the augmented one (γ > 0), with its own diagonal (the system's
@@ -608,6 +610,9 @@ class MultigridPreconditioner:
     _galerkin = None  # the Galerkin coarse matrices (.galerkin.GalerkinHierarchy) with coarse="galerkin"
     inner_tolerance = None  # the inner CG's relative tolerance (None: a fixed count; the distributed one keeps None)
     velocity_solves = 0  # velocity solves (V-cycles with their corrections) applied so far, every application's
+    coarse_corrections = False  # the coarse Galerkin levels' own bodies and pairs (.level_corrections)
+    level_setups = 0  # set-ups of those corrections (graphs holding them are captured again)
+    _corrected_eta = None  # the finest level's η when they were set up (``reuse``)
 
     def __init__(self, system: StokesSystem, *, smoothing_steps: int = 4, coarsest_size: int = 1500,
                  max_levels: int = 20, eigen_iterations: int = 20, viscosity_mean: str = "arithmetic",
@@ -616,7 +621,8 @@ class MultigridPreconditioner:
                  use_cuda_graph: bool = True, precision: str = "working", fused: bool = False,
                  reuse_tolerance: float = 0.1, schur: str = "lumped", schur_cycles: int = 4,
                  schur_fssa: bool | str = True, edge_blocks: bool = True, coarse: str = "rediscretised",
-                 augmentation: float = 0.0, inner_tolerance: float | None = None) -> None:
+                 augmentation: float = 0.0, inner_tolerance: float | None = None,
+                 coarse_corrections: bool = False) -> None:
         if inner_tolerance is not None:
             inner_tolerance = float(inner_tolerance)
             if not (0.0 < inner_tolerance < 1.0):
@@ -631,6 +637,15 @@ class MultigridPreconditioner:
         if coarse not in COARSE:
             raise ValueError(f"coarse must be one of {COARSE}, got {coarse!r}")
         self.coarse = coarse
+        if coarse_corrections not in (True, False):
+            raise ValueError(f"coarse_corrections must be True or False, got {coarse_corrections!r}")
+        if coarse_corrections and coarse == "rediscretised":
+            raise ValueError("coarse_corrections=True corrects the coarse levels' Galerkin matrices, which "
+                             "coarse='rediscretised' has none of; use coarse='galerkin_rt0' (or 'galerkin')")
+        if coarse_corrections and precision == "mixed":
+            raise ValueError("coarse_corrections=True is not built for precision='mixed' (its float32 cycle has its "
+                             "own levels); use precision='working'")
+        self.coarse_corrections = bool(coarse_corrections)
         if schur_fssa not in (True, False, "reuse"):
             raise ValueError(f"schur_fssa must be True, False or 'reuse', got {schur_fssa!r}")
         # with FSSA on: the lumped Ŝ⁻¹ plus its translation mode (.fssa_schur); "reuse": kept across every refresh
@@ -850,11 +865,16 @@ class MultigridPreconditioner:
             if self._stale(self._edge_eta, eta, reuse):
                 self._setup_edge_blocks()
                 self._edge_eta = {at: v.copy() for at, v in eta.items()}
+        if self.coarse_corrections and self._galerkin is not None:  # kept under ``reuse`` as the deflation is
+            eta = system.eta_np
+            if self._stale(self._corrected_eta, eta, reuse):
+                self._setup_level_corrections()
+                self._corrected_eta = {at: v.copy() for at, v in eta.items()}
         self._tape = None  # the recorded launches carry this refresh's Chebyshev coefficients
         self._velocity_tape = self._velocity_graph = None  # (inner_tolerance's velocity solve: the same)
         baked = (self.deflation_setups, self._deflation is None, not fssa_schur.applies(self),
                  tuple(level.system.fssa_band_key() for level in self.levels),  # FSSA band lists (their launch sizes)
-                 self.edge_setups, self._edge is None)
+                 self.edge_setups, self._edge is None, self.level_setups)
         if not self._device_coefficients or baked != self._baked:  # graphs holding these launches: captured again
             self._graph = None
             self.generation = getattr(self, "generation", 0) + 1
@@ -976,10 +996,7 @@ class MultigridPreconditioner:
         k = values.shape[1]
         m = (int(body.max()) + 1) * k
         dots, add = MK.mode_kernels(sc)
-        df = dict(index=wp.array(index, dtype=wp.int32, device=dev), body=wp.array(body, dtype=wp.int32, device=dev),
-                  values=wp.array(values.astype(grid.dtype), dtype=sc, device=dev),
-                  c=wp.zeros(m, dtype=sc, device=dev), y=wp.zeros(m, dtype=sc, device=dev),
-                  b=wp.zeros(n, dtype=sc, device=dev), x=wp.zeros(n, dtype=sc, device=dev))
+        df = self._deflation_arrays(n, index, body, values)
         zm, azm = wp.zeros(n, dtype=sc, device=dev), wp.zeros(n, dtype=sc, device=dev)
         unit = np.zeros(m, dtype=grid.dtype)
         E = np.zeros((m, m))
@@ -996,8 +1013,58 @@ class MultigridPreconditioner:
             E[:, j] = df["c"].numpy()
         E = 0.5 * (E + E.T)
         df["E_inv"] = wp.array(np.linalg.pinv(E, rcond=1e-10, hermitian=True).astype(grid.dtype), dtype=sc, device=dev)
-        df["bodies"] = m // k
         self._deflation = df
+
+    def _setup_level_corrections(self) -> None:
+        """Every coarse level's own body deflation and strong pairs (:mod:`.level_corrections`), from host copies
+        of the Galerkin matrices: the fine bodies (:func:`rigid_body_basis`, as ``deflate`` chooses them) carried
+        down level by level through the pattern of Pᵀ; E = Zᵀ A_l Z and the 2×2 inverses on the host."""
+        from . import level_corrections as LC
+        from .galerkin import rt0_transfer_matrix, transfer_matrix
+
+        grid = self.system.grid
+        sc, dev = grid.scalar, grid.device
+        basis = rigid_body_basis(self.system, interior_only=self.deflate == "auto") if self.deflate else None
+        supports = None if basis is None else [basis[0][basis[1] == b] for b in range(int(basis[1].max()) + 1)]
+        self.level_setups += 1
+        last = len(self.levels) - 1
+        for l, (fine, level) in enumerate(zip(self.levels[:-1], self.levels[1:]), start=1):
+            level.deflation = level.pairs = None
+            if supports is not None:
+                P = rt0_transfer_matrix(fine, level) if level.rt0 else transfer_matrix(fine, level)
+                supports = LC.carried_supports(supports, P)
+            if l == last and level.dense is not None:  # solved exactly
+                continue
+            A = level.matrix.scipy()
+            n = level.system.velocity_size
+            modes = None if supports is None else LC.level_bodies(A, level.system, supports)
+            if modes is not None:
+                Z = LC.mode_matrix(n, *modes)
+                E = (Z.T @ (A @ Z)).toarray()
+                E = 0.5 * (E + E.T)
+                level.deflation = self._deflation_arrays(n, *modes, np.linalg.pinv(E, rcond=1e-10, hermitian=True))
+            pairs = LC.strong_pairs(A)
+            if pairs is not None:
+                level.pairs = dict(index=wp.array(pairs, dtype=wp.int32, device=dev),
+                                   inverse=wp.array(LC.pair_inverses(A, pairs).astype(grid.dtype), dtype=sc, device=dev),
+                                   b=wp.zeros(n, dtype=sc, device=dev), x=wp.zeros(n, dtype=sc, device=dev),
+                                   sets=pairs.shape[0])
+
+    def _deflation_arrays(self, n: int, index: np.ndarray, body: np.ndarray, values: np.ndarray,
+                          E_inv: np.ndarray | None = None) -> dict:
+        """The device arrays of a deflation by the modes ``(index, body, values)`` over n rows, E⁻¹ (m × m) given
+        or left zero, and the correction's buffers."""
+        grid = self.system.grid
+        sc, dev = grid.scalar, grid.device
+        m = (int(body.max()) + 1) * values.shape[1]
+        df = dict(index=wp.array(index, dtype=wp.int32, device=dev), body=wp.array(body, dtype=wp.int32, device=dev),
+                  values=wp.array(values.astype(grid.dtype), dtype=sc, device=dev),
+                  c=wp.zeros(m, dtype=sc, device=dev), y=wp.zeros(m, dtype=sc, device=dev),
+                  b=wp.zeros(n, dtype=sc, device=dev), x=wp.zeros(n, dtype=sc, device=dev),
+                  bodies=m // values.shape[1])
+        df["E_inv"] = (wp.zeros((m, m), dtype=sc, device=dev) if E_inv is None
+                       else wp.array(E_inv.astype(grid.dtype), dtype=sc, device=dev))
+        return df
 
     def _stale(self, saved: dict | None, eta: dict, reuse: bool) -> bool:
         """Whether a set-up computed from the viscosities ``saved`` must be redone for ``eta``: always
@@ -1071,15 +1138,15 @@ class MultigridPreconditioner:
                           b=wp.zeros(n, dtype=sc, device=dev), x=wp.zeros(n, dtype=sc, device=dev),
                           sets=sets.shape[0])
 
-    def _edge_solve(self, r: wp.array, x: wp.array) -> None:
-        """x += B r, B the stiff-edge blocks' inverses (device only: capturable)."""
-        eb = self._edge
+    def _edge_solve(self, r: wp.array, x: wp.array, eb: dict | None = None) -> None:
+        """x += B r, B the stiff-edge blocks' inverses, or ``eb``'s (a coarse level's pairs; device only: capturable)."""
+        eb = self._edge if eb is None else eb
         tape.launch(MK.block_kernel(self.system.grid.scalar), dim=eb["sets"], inputs=[eb["index"], eb["inverse"], r, x],
                     device=self.system.grid.device)
 
-    def _deflate(self, r: wp.array, x: wp.array) -> None:
-        """x += Z E⁻¹ Zᵀ r (device only: capturable)."""
-        df = self._deflation
+    def _deflate(self, r: wp.array, x: wp.array, df: dict | None = None) -> None:
+        """x += Z E⁻¹ Zᵀ r, Z the finest level's modes or ``df``'s (a coarse level's; device only: capturable)."""
+        df = self._deflation if df is None else df
         sc, dev = self.system.grid.scalar, self.system.grid.device
         dense_matvec = MK.chebyshev_kernels(sc).dense_matvec
         dots, add = MK.mode_kernels(sc)
@@ -1106,11 +1173,11 @@ class MultigridPreconditioner:
         else:
             self._corrected(self._deflation, self._deflate, self._cycle)
 
-    def _corrected(self, work: dict, correction, inner) -> None:
-        """levels[0].x ≈ A⁻¹ levels[0].b by ``inner`` (a solve of levels[0]) between two applications of
+    def _corrected(self, work: dict, correction, inner, level: _Level | None = None) -> None:
+        """level.x ≈ A⁻¹ level.b (default levels[0]) by ``inner`` (a solve of that level) between two applications of
         ``correction`` (r, x: x += Q r): x₁ = Q b, x₂ = x₁ + inner(b − A x₁), x = x₂ + Q (b − A x₂); ``work``'s
-        "b" and "x" hold b and the sum, levels[0].b is b again on return (device only: capturable)."""
-        top = self.levels[0]
+        "b" and "x" hold b and the sum, level.b is b again on return (device only: capturable)."""
+        top = self.levels[0] if level is None else level
         sc = self.system.grid.scalar
         b, x = work["b"], work["x"]
         tape.run(lambda: wp.copy(b, top.b))
@@ -1155,7 +1222,27 @@ class MultigridPreconditioner:
             rho = rho_new
 
     def _vcycle(self, index: int, zero_start: bool = True) -> None:
-        """One cycle on level ``index`` for A x = b (from x = 0, or from the current x)."""
+        """One cycle on level ``index`` for A x = b (from x = 0, or from the current x). A coarse level with its own
+        corrections (``coarse_corrections``; from x = 0 only: a W-cycle's repeats are plain) runs its cycle
+        between them as the finest level's velocity solve does: the pairs outside, the deflation inside."""
+        level = self.levels[index]
+        if index > 0 and zero_start and (level.deflation is not None or level.pairs is not None):
+            def deflated() -> None:
+                if level.deflation is None:
+                    self._plain_vcycle(index)
+                else:
+                    self._corrected(level.deflation, lambda r, x: self._deflate(r, x, level.deflation),
+                                    lambda: self._plain_vcycle(index), level)
+
+            if level.pairs is None:
+                deflated()
+            else:
+                self._corrected(level.pairs, lambda r, x: self._edge_solve(r, x, level.pairs), deflated, level)
+            return
+        self._plain_vcycle(index, zero_start)
+
+    def _plain_vcycle(self, index: int, zero_start: bool = True) -> None:
+        """:meth:`_vcycle` without the level's own corrections."""
         level = self.levels[index]
         grid = level.system.grid
         sc = grid.scalar
@@ -1510,7 +1597,7 @@ def default_restart(size: int, itemsize: int, *, flexible: bool = False, budget_
 _PRECONDITIONER_OPTIONS = ("smoothing_steps", "coarsest_size", "viscosity_mean", "cycle", "chebyshev_interval",
                            "eigen_iterations", "inner_iterations", "smoothing_growth", "deflate", "use_cuda_graph",
                            "precision", "fused", "reuse_tolerance", "schur", "schur_cycles", "schur_fssa", "edge_blocks",
-                           "coarse", "augmentation", "inner_tolerance")
+                           "coarse", "augmentation", "inner_tolerance", "coarse_corrections")
 
 
 def preconditioner_options(options: dict) -> dict:
