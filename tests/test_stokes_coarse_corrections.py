@@ -15,7 +15,7 @@ import warp as wp
 import warpmic as wm
 from warpmic.analytical import MultiSinker
 from warpmic.stokes import level_corrections as LC
-from warpmic.stokes.multigrid import MultigridPreconditioner
+from warpmic.stokes.multigrid import MultigridPreconditioner, solve_multigrid
 from warpmic.stokes.system import StokesSystem
 
 sys.path.insert(0, str(Path(__file__).resolve().parents[1] / "benchmarks"))
@@ -120,9 +120,35 @@ def test_outer_solve_meets_rtol_with_the_assembled_operator():
 
 def test_bad_options_are_refused(device):
     system = _sinkers(8, device)
-    with pytest.raises(ValueError, match="rediscretised"):
-        MultigridPreconditioner(system, coarse_corrections=True)
+    for coarse in ("rediscretised", "auto"):
+        with pytest.raises(ValueError, match="does not choose"):
+            MultigridPreconditioner(system, coarse=coarse, coarse_corrections=True)
     with pytest.raises(ValueError, match="mixed"):
         MultigridPreconditioner(system, coarse="galerkin_rt0", coarse_corrections=True, precision="mixed")
-    with pytest.raises(ValueError, match="True or False"):
+    with pytest.raises(ValueError, match="True, False or None"):
         MultigridPreconditioner(system, coarse="galerkin_rt0", coarse_corrections="yes")
+
+
+def test_auto_levels_follow_the_body_count(device):
+    """``coarse="auto"`` (the default) takes the Galerkin RT0 levels with their corrections for the 8 sinkers (16³)
+    and keeps the rediscretised ones, launch for launch, for one body (the residual history equal bit for bit to
+    ``coarse="rediscretised"``'s) and on levels that do not nest (18³: 18 → 9 → 5). A refresh with one body after
+    one with eight switches back. Catches a default that ignores the rule either way."""
+    many = MultigridPreconditioner(_sinkers(16, device))
+    assert many._galerkin is not None and many.levels[1].deflation is not None and many.levels[1].rt0
+    assert MultigridPreconditioner(_sinkers(18, device))._galerkin is None
+    grid = wm.Grid((16,) * 3, (1.0,) * 3, device=device, dtype=np.float64)
+    sphere = lambda x, y, z: np.where((x - 0.5) ** 2 + (y - 0.5) ** 2 + (z - 0.5) ** 2 < 0.04, 1e6, 1.0)  # noqa: E731
+    histories = []
+    for coarse in ("auto", "rediscretised"):
+        system = StokesSystem(grid, sphere, density=lambda x, y, z: 1.0 + (z < 0.5), gravity=(0.0, 0.0, -1.0))
+        x = system.initial_guess()
+        r = system.zeros()
+        system.residual(x, r)
+        _, history, _ = solve_multigrid(system, x, r0=float(np.linalg.norm(r.numpy())), rtol=1e-8, coarse=coarse)
+        histories.append(history)
+    assert histories[0] == histories[1]
+    system = many.system
+    system.update(sphere)
+    many.refresh()
+    assert many._galerkin is None and many.levels[1].matrix is None and not many.levels[1].rt0

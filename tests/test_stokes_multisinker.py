@@ -182,13 +182,14 @@ def test_3d_multisinker_default_count_with_edge_blocks():
 
 
 def _sinkers_16_against_default(**options):
-    """3D 16³, 8 sinkers at Δη = 1e6, rtol 1e-8: (default solve, solve with ``options``, spec, grid)."""
+    """3D 16³, 8 sinkers at Δη = 1e6, rtol 1e-8: (the rediscretised levels' solve, the default until session 12,
+    solve with ``options``, spec, grid)."""
     scene = MultiSinker(3, 8, contrast=1e6, radius=0.075, seed=0)
     grid = wm.Grid((16,) * 3, (1.0,) * 3, device="cpu")
     spec = dict(viscosity=scene.viscosity, density=scene.density)
     with warnings.catch_warnings():
         warnings.simplefilter("ignore", StokesFloorWarning)
-        plain = wm.solve_stokes(grid, rtol=1e-8, max_iterations=60, **spec)
+        plain = wm.solve_stokes(grid, rtol=1e-8, max_iterations=60, coarse="rediscretised", **spec)
         sol = wm.solve_stokes(grid, rtol=1e-8, max_iterations=60, **options, **spec)
     return plain, sol, spec, grid
 
@@ -201,7 +202,7 @@ def test_3d_multisinker_augmented_lagrangian_takes_fewer_iterations():
     Schur shift Ŝ⁻¹ − γ h_min (with (1 + γ) Ŝ⁻¹ instead: 32 iterations, 27 to 1e-6, in the numpy harness
     ``benchmarks/stokes_levers.py``, whose cycle takes 20 / 15 with the shift), or a solve that stops on the
     augmented residual."""
-    plain, sol, spec, grid = _sinkers_16_against_default(augmentation=3.0)
+    plain, sol, spec, grid = _sinkers_16_against_default(augmentation=3.0, coarse="rediscretised")
     history = np.asarray(sol.residuals)
     assert sol.residual <= max(1e-8, sol.floor)
     assert _independent_residual(sol, spec, grid) <= max(1e-8, sol.floor) * 1.01

@@ -196,7 +196,9 @@ _MEANS = ("arithmetic", "geometric", "harmonic", "maximum")  # the coarsen_kerne
 # (w-BFBT, Rudi et al. 2017) or w = diag A (scaled BFBT / LSC), at the velocity nodes
 SCHUR = ("lumped", "wbfbt", "lsc")
 # coarse velocity operators: rediscretised with coarsened viscosities (default), or Galerkin R A P (.galerkin)
-COARSE = ("rediscretised", "galerkin", "galerkin_rt0")  # galerkin_rt0: with the Raviart-Thomas transfers (session 10)
+COARSE = ("auto", "rediscretised", "galerkin", "galerkin_rt0")  # galerkin_rt0: with the Raviart-Thomas transfers (session 10)
+# auto (the default, session 12): rediscretised, or galerkin_rt0 with coarse_corrections where a refresh finds two or
+# more deflated stiff bodies on nested levels (module doc, "Many bodies")
 
 
 def coarsen_viscosity(fine: StokesSystem, coarse: StokesSystem, *, mean: str = "arithmetic") -> None:
@@ -376,6 +378,17 @@ def _log_change(old: dict | None, new: dict) -> float:
     if old is None or set(old) != set(new) or any(old[at].shape != new[at].shape for at in new):
         return math.inf
     return max(float(np.max(np.abs(np.log(new[at] / old[at])))) for at in new)
+
+
+def _nested(levels: list) -> bool:
+    """Whether every step of the hierarchy is nested (:func:`.galerkin.check_nested`: the RT0 levels need it)."""
+    from .galerkin import check_nested
+
+    try:
+        check_nested(levels)
+    except ValueError:
+        return False
+    return True
 
 
 def rigid_body_modes(system: StokesSystem, **options) -> np.ndarray | None:
@@ -620,9 +633,9 @@ class MultigridPreconditioner:
                  inner_iterations: int | None = None, smoothing_growth: int = 1, deflate: bool | str = "auto",
                  use_cuda_graph: bool = True, precision: str = "working", fused: bool = False,
                  reuse_tolerance: float = 0.1, schur: str = "lumped", schur_cycles: int = 4,
-                 schur_fssa: bool | str = True, edge_blocks: bool = True, coarse: str = "rediscretised",
+                 schur_fssa: bool | str = True, edge_blocks: bool = True, coarse: str = "auto",
                  augmentation: float = 0.0, inner_tolerance: float | None = None,
-                 coarse_corrections: bool = False) -> None:
+                 coarse_corrections: bool | None = None) -> None:
         if inner_tolerance is not None:
             inner_tolerance = float(inner_tolerance)
             if not (0.0 < inner_tolerance < 1.0):
@@ -637,15 +650,16 @@ class MultigridPreconditioner:
         if coarse not in COARSE:
             raise ValueError(f"coarse must be one of {COARSE}, got {coarse!r}")
         self.coarse = coarse
-        if coarse_corrections not in (True, False):
-            raise ValueError(f"coarse_corrections must be True or False, got {coarse_corrections!r}")
-        if coarse_corrections and coarse == "rediscretised":
-            raise ValueError("coarse_corrections=True corrects the coarse levels' Galerkin matrices, which "
-                             "coarse='rediscretised' has none of; use coarse='galerkin_rt0' (or 'galerkin')")
+        if coarse_corrections not in (True, False, None):
+            raise ValueError(f"coarse_corrections must be True, False or None, got {coarse_corrections!r}")
+        if coarse_corrections and coarse in ("rediscretised", "auto"):
+            raise ValueError(f"coarse_corrections=True corrects the coarse levels' Galerkin matrices, which "
+                             f"coarse={coarse!r} does not choose; use coarse='galerkin_rt0' (or 'galerkin')")
         if coarse_corrections and precision == "mixed":
             raise ValueError("coarse_corrections=True is not built for precision='mixed' (its float32 cycle has its "
                              "own levels); use precision='working'")
-        self.coarse_corrections = bool(coarse_corrections)
+        # None: on where coarse="auto" picks the Galerkin levels, off for an explicit coarse=
+        self.coarse_corrections = bool(coarse_corrections) or coarse == "auto"
         if schur_fssa not in (True, False, "reuse"):
             raise ValueError(f"schur_fssa must be True, False or 'reuse', got {schur_fssa!r}")
         # with FSSA on: the lumped Ŝ⁻¹ plus its translation mode (.fssa_schur); "reuse": kept across every refresh
@@ -727,18 +741,11 @@ class MultigridPreconditioner:
             level.fused = self.fused
             if self.augmentation != 0.0:  # every level's velocity block augmented with the same γ (module doc)
                 level.augment(self.augmentation)
-        self._galerkin = None
+        self._galerkin = self._galerkin_built = None
+        # coarse="auto": whether the Galerkin RT0 levels may be switched on (nested levels, not the mixed cycle)
+        self._auto_galerkin = self.coarse == "auto" and precision == "working" and len(self.levels) > 1 and _nested(self.levels)
         if self.coarse in ("galerkin", "galerkin_rt0") and len(self.levels) > 1:
-            from .galerkin import GalerkinHierarchy
-
-            rt0 = self.coarse == "galerkin_rt0"
-            # the patterns; refresh() computes the values
-            self._galerkin = GalerkinHierarchy(self.levels, prolongation="rt0" if rt0 else "multilinear")
-            for level in self.levels[1:]:
-                level.rt0 = rt0  # the V-cycle's transfers are the products' P
-            for level, matrix in zip(self.levels[1:], self._galerkin.matrices[1:]):
-                level.matrix = matrix
-                level.fused = False  # (the fused sweeps are the stencil's)
+            self._use_galerkin(True)
         self.schur_inv = grid.zeros("centers")  # Ŝ⁻¹ at the cells (scaled continuity rows)
         self._bfbt = None  # w-BFBT (``schur``): the pressure multigrid and its buffers (:meth:`_bfbt_setup`)
         self.input = system.zeros()
@@ -755,6 +762,36 @@ class MultigridPreconditioner:
         self._device_coefficients = use_cuda_graph == "solve" and not self.fused and precision == "working"
         self._baked = None  # what the captured launches hold besides device arrays (deflation set-ups)
         self.refresh()
+
+    def _use_galerkin(self, on: bool) -> None:
+        """Put the Galerkin coarse levels in (built once, their patterns; :meth:`refresh` computes the values) or take
+        them out again (the rediscretised stencils; ``coarse="auto"``)."""
+        if on and self._galerkin_built is None:
+            from .galerkin import GalerkinHierarchy
+
+            rt0 = self.coarse in ("galerkin_rt0", "auto")
+            self._galerkin_built = GalerkinHierarchy(self.levels, prolongation="rt0" if rt0 else "multilinear")
+        self._galerkin = self._galerkin_built if on else None
+        rt0 = on and self.coarse in ("galerkin_rt0", "auto")
+        for level, matrix in zip(self.levels[1:], self._galerkin_built.matrices[1:] if on else [None] * len(self.levels)):
+            level.rt0 = rt0  # the V-cycle's transfers are the products' P
+            level.matrix = matrix
+            level.fused = self.fused and not on  # (the fused sweeps are the stencil's)
+            if not on:
+                level.deflation = level.pairs = None
+
+    def _choose_levels(self, reuse: bool):
+        """``coarse="auto"``: the Galerkin RT0 levels with their corrections where the finest level has two or more
+        deflated stiff bodies (:func:`rigid_body_basis`, as the deflation finds them), else the rediscretised ones;
+        kept as they are under ``reuse`` (the Picard solves of one step). Returns the basis it computed, for the
+        deflation of the same refresh (None when it computed none)."""
+        if not self._auto_galerkin or (reuse and self._deflated_eta is not None):
+            return None
+        basis = rigid_body_basis(self.system, interior_only=self.deflate == "auto") if self.deflate else None
+        many = basis is not None and int(basis[1].max()) + 1 >= 2
+        if many != (self._galerkin is not None):
+            self._use_galerkin(many)
+        return basis
 
     def _cast_viscosity(self) -> None:
         """The float32 copy's viscosities, FSSA term (density, θ, Δt, gravity; off where the float64
@@ -817,6 +854,7 @@ class MultigridPreconditioner:
         if self._cycle32 is not None:
             self._cast_viscosity()
             self._cycle32.refresh(reuse=reuse)
+        basis = self._choose_levels(reuse)  # coarse="auto"
         for fine, coarse in zip(self.levels[:-1], self.levels[1:]):
             coarsen_viscosity(fine.system, coarse.system, mean=self.viscosity_mean)
             coarsen_fssa(fine.system, coarse.system)
@@ -853,7 +891,8 @@ class MultigridPreconditioner:
             eta = system.eta_np  # rigid_body_basis reads it on the host anyway
             if self._stale(self._deflated_eta, eta, reuse):
                 self._deflation = None
-                basis = rigid_body_basis(system, interior_only=self.deflate == "auto")
+                if basis is None:
+                    basis = rigid_body_basis(system, interior_only=self.deflate == "auto")
                 if basis is not None:
                     self._setup_deflation(*basis)
                 self._deflated_eta = {at: v.copy() for at, v in eta.items()}
@@ -874,7 +913,7 @@ class MultigridPreconditioner:
         self._velocity_tape = self._velocity_graph = None  # (inner_tolerance's velocity solve: the same)
         baked = (self.deflation_setups, self._deflation is None, not fssa_schur.applies(self),
                  tuple(level.system.fssa_band_key() for level in self.levels),  # FSSA band lists (their launch sizes)
-                 self.edge_setups, self._edge is None, self.level_setups)
+                 self.edge_setups, self._edge is None, self.level_setups, self._galerkin is None)
         if not self._device_coefficients or baked != self._baked:  # graphs holding these launches: captured again
             self._graph = None
             self.generation = getattr(self, "generation", 0) + 1
