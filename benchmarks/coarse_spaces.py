@@ -2,20 +2,32 @@
 
 Session 11 found that what grows with the grid is the velocity solve: CG preconditioned by the library's RT0
 Galerkin V-cycle needs 16 / 22 / 31 / 46 iterations at 16³ / 32³ / 64³ / 128³ on the 8-sinker scene at Δη = 1e6.
-This harness asks which coarse space removes that growth, before anything is built on the device. A is the
-library's own velocity block (probed off the matrix-free operator), the hierarchy the library's (same levels),
-and each variant is a V-cycle (pyamg's cycle and smoother, the same for every variant) that differs only in P:
+This harness asks why, and what removes it, before anything is built on the device. A is the library's own velocity
+block (probed off the matrix-free operator) and f the sinkers' buoyancy; the hierarchy is the library's (same levels,
+Galerkin PᵀAP), the cycle a numpy V(4,4) with the library's Chebyshev-Jacobi smoother on [0.05, 1.15] λ_max(D⁻¹A) and
+an exact coarsest solve, and every variant is CG (flexible, Polak-Ribière) on A u = f preconditioned by one cycle.
+A variant is ``base+extra+...``:
 
-- ``rt0``: the Raviart-Thomas prolongation of ``coarse="galerkin_rt0"`` (:func:`~warpmic.stokes.galerkin.rt0_transfer_matrix`);
-- ``rt0_smoothed``: one damped-Jacobi sweep on it, P = (I − ω D⁻¹A) P_rt0, ω = 4 / (3 ρ(D⁻¹A)) (the
-  smoothed-aggregation prolongation smoother, on the geometric tentative P);
-- ``sa``: pyamg's smoothed aggregation on A with the six rigid-body modes as near-null space;
-- ``sa_energy``: the same with the energy-minimising prolongation smoother of pyamg.
+- base, the prolongation: ``rt0`` (the Raviart-Thomas P of ``coarse="galerkin_rt0"``,
+  :func:`~warpmic.stokes.galerkin.rt0_transfer_matrix`); ``rt0_smoothed`` (one damped-Jacobi sweep on it,
+  (I − ω D⁻¹A) P, ω = 4 / (3 ρ(D⁻¹A)): smoothed aggregation's prolongation smoother on the geometric P);
+  ``rt0_energy[N]`` (pyamg's energy-minimising smoother on it, N CG steps, with the bodies' rigid motions and the
+  translations kept exact); ``sa`` / ``sa_energy`` (pyamg's smoothed aggregation on A with the six rigid-body modes,
+  Jacobi / energy-minimising prolongation smoothing: its own aggregates and levels);
+- ``d``: the library's deflation of the fine level by the interior bodies' rigid motions; ``e``: its stiff-edge
+  blocks (``d+e`` reproduces the library's velocity solve: 16 / 22 at 16³ / 32³);
+- ``2grid`` / ``3grid``: only the first one / two coarse levels, the last solved exactly; ``kN``: a K-cycle (N
+  flexible-CG steps for each coarse correction); ``sN``: N Chebyshev steps on the coarse levels;
+- ``band[N]`` / ``body[N]``: an exact solve on the interface rows (off-diagonals spanning > 100) / on every stiff
+  row, grown by N layers, around the cycle (a diagnosis lever, not a method);
+- ``dl`` / ``el``: every coarse level's own stiff bodies (rigid motions of the matrix's connected stiff rows, or
+  with ``carry`` the fine bodies carried down through the pattern of Pᵀ, the library's rule:
+  :mod:`warpmic.stokes.level_corrections`) / strong pairs, around that level's cycle.
 
-Each is reported as CG iterations on A u = f (f the sinkers' buoyancy) to 1e-6 / 1e-8, the operator complexity and
-the coarse rows' entries. Needs pyamg (a study dependency only: ``pip install pyamg``).
+Reported: CG iterations to 1e-6 / 1e-8, the operator complexity and the coarse rows' entries, set-up and solve
+seconds. Needs pyamg for the ``sa`` and ``energy`` variants (a study dependency only: ``pip install pyamg``).
 
-    python benchmarks/coarse_spaces.py --sizes 16,32,48 --variants rt0,rt0_smoothed,sa
+    python benchmarks/coarse_spaces.py --sizes 16,32,48 --variants rt0+d+e,rt0+d+e+2grid,rt0+d+e+el+dl+carry
 """
 
 from __future__ import annotations
@@ -80,14 +92,23 @@ def rigid_modes(system) -> np.ndarray:
     return B
 
 
+def spectral_radius(M: sp.csr_matrix, iterations: int = 30) -> float:
+    """λ_max of M (similar to a symmetric matrix: D⁻¹A) by power iterations from a fixed random start."""
+    x = np.random.default_rng(1).standard_normal(M.shape[0])
+    lam = 0.0
+    for _ in range(iterations):
+        y = M @ x
+        lam = float(np.linalg.norm(y) / np.linalg.norm(x))
+        x = y / np.linalg.norm(y)
+    return lam
+
+
 def smoothed(A: sp.csr_matrix, P: sp.csr_matrix) -> sp.csr_matrix:
     """(I − ω D⁻¹A) P with ω = 4 / (3 ρ(D⁻¹A))."""
     d = A.diagonal()
     Dinv = sp.diags(np.where(d != 0.0, 1.0 / np.where(d != 0.0, d, 1.0), 0.0))
     DA = (Dinv @ A).tocsr()
-    from pyamg.util.linalg import approximate_spectral_radius
-
-    rho = approximate_spectral_radius(DA)
+    rho = spectral_radius(DA)
     out = (P - (4.0 / (3.0 * rho)) * (DA @ P)).tocsr()
     out.eliminate_zeros()
     return out
@@ -99,8 +120,6 @@ class VCycle:
 
     def __init__(self, A: sp.csr_matrix, Ps: list, *, steps: int = 4, levels: int | None = None, kcycle: int = 0,
                  coarse_steps: int | None = None) -> None:
-        from pyamg.util.linalg import approximate_spectral_radius
-
         if levels is not None:  # a two- or three-grid method: the coarse level ``levels - 1`` solved exactly
             Ps = Ps[: levels - 1]
         self.kcycle = kcycle
@@ -118,7 +137,7 @@ class VCycle:
             d = Al.diagonal()
             dinv = np.where(d != 0.0, 1.0 / np.where(d != 0.0, d, 1.0), 0.0)
             self.Dinv.append(dinv)
-            self.lam.append(approximate_spectral_radius((sp.diags(dinv) @ Al).tocsr(), maxiter=30))
+            self.lam.append(spectral_radius((sp.diags(dinv) @ Al).tocsr()))
         if self.A[-1].shape[0] <= 6000:
             self.coarsest = np.linalg.pinv(self.A[-1].toarray()).__matmul__
         else:
@@ -318,12 +337,17 @@ def level_corrections(cycle: VCycle, mg, *, bodies: bool = True, pairs: bool = T
             PT = cycle.P[l - 1].T.tocsr()
             carried = [np.unique(PT[:, m].nonzero()[0]) for m in carried]
         Qs = []
-        if bodies:
-            Z = matrix_bodies(A, mg.levels[l].system, carried)
+        if bodies and carried is not None:  # the library's rule (warpmic.stokes.level_corrections): translations
+            from warpmic.stokes import level_corrections as LC
+
+            modes = LC.level_bodies(A, mg.levels[l].system, carried)
+            Z = None if modes is None else LC.mode_matrix(A.shape[0], *modes)
+        elif bodies:
+            Z = matrix_bodies(A, mg.levels[l].system)
             if Z is not None:
                 E = np.linalg.pinv((Z.T @ A @ Z).toarray())
                 Qs.append(lambda r, Z=Z, E=E: Z @ (E @ (Z.T @ r)))
-                print(f"level {l}: {Z.shape[1] // 6} stiff clusters from the matrix")
+                print(f"level {l}: {Z.shape[1]} modes")
         if pairs:
             d = A.diagonal()
             C = A.tocoo()
@@ -390,8 +414,6 @@ def pcg(A, f, M, *, rtol: float = 1e-8, maxiter: int = 300) -> list[float]:
 
 def prolongations(variant: str, A, Ps, system) -> list:
     """The variant's P of each level (pyamg builds the aggregation ones; only their P is kept)."""
-    import pyamg
-
     if variant == "rt0":
         return Ps
     if variant == "rt0_smoothed":
@@ -431,6 +453,8 @@ def prolongations(variant: str, A, Ps, system) -> list:
         kw = dict(B=rigid_modes(system), max_coarse=1500, keep=False)
         if variant == "sa_energy":
             kw["smooth"] = ("energy", {"krylov": "cg", "maxiter": 4, "degree": 2, "weighting": "local"})
+        import pyamg
+
         ml = pyamg.smoothed_aggregation_solver(A, **kw)
         return [lv.P for lv in ml.levels[:-1]]
     raise ValueError(f"unknown variant {variant!r}")

@@ -143,9 +143,9 @@ case "${1:-}" in
     tar -C benchmarks/results -cf "$OUT/results_w8one.tar" $(cd benchmarks/results && ls | grep -E "(thermal|multisinker|free_surface)_.*(NVIDIA|cuda)")
     ;;
   w12)  # session 12: 3D 8 sinkers default / RT0 / RT0 + coarse-level corrections 32³-128³ (+256³), 2a MIC 128² (11), stage cost (11)
-    timeout $(( 9 * $(left) / 20 )) python benchmarks/multisinker.py --device cuda --methods multigrid,multigrid_rt0,multigrid_rt0_cc \
+    timeout $(( 9 * $(left) / 20 )) python benchmarks/multisinker.py --device cuda --methods multigrid_rediscretised,multigrid_rt0,multigrid \
       --cases 3:32:8:1e6,3:64:8:1e6,3:128:8:1e6 --restart 48 --suffix _s12_gpu 2>&1 | tee -a "$LOG" | tail -10
-    timeout $(( 2 * $(left) / 5 )) python benchmarks/multisinker.py --device cuda --methods multigrid_rt0_cc \
+    timeout $(( 2 * $(left) / 5 )) python benchmarks/multisinker.py --device cuda --methods multigrid \
       --cases 3:256:8:1e6 --restart 32 --suffix _s12_gpu256 2>&1 | tee -a "$LOG" | tail -4
     timeout $(( 2 * $(left) / 3 )) python3 benchmarks/thermal_2a_mic.py --device cuda --stokes scene --cells 128 --steps 100000 \
       --log-every 100 --max-seconds 80 --tag _s12_gpu_128 \

@@ -103,8 +103,10 @@ METHOD_OPTIONS = {
     "multigrid_rt0_tol1": dict(method="multigrid", coarse="galerkin_rt0", gap_checks=True, inner_tolerance=1e-1),
     "multigrid_rt0_tol2": dict(method="multigrid", coarse="galerkin_rt0", gap_checks=True, inner_tolerance=1e-2),
     "multigrid_rt0_tol3": dict(method="multigrid", coarse="galerkin_rt0", gap_checks=True, inner_tolerance=1e-3),
-    # session 12: the coarse Galerkin levels' own bodies (carried down) and strong pairs (coarse_corrections)
+    # session 12: the coarse Galerkin levels' own bodies (carried down) and strong pairs (coarse_corrections); the
+    # default since (coarse="auto": these levels with two or more deflated bodies), and the rediscretised levels
     "multigrid_rt0_cc": dict(method="multigrid", coarse="galerkin_rt0", coarse_corrections=True),
+    "multigrid_rediscretised": dict(method="multigrid", coarse="rediscretised"),
     "multigrid_galerkin_cc": dict(method="multigrid", coarse="galerkin", coarse_corrections=True),
     "direct": dict(method="direct"),
 }

@@ -116,6 +116,25 @@ refused by name). Measured (CPU, float64, rtol 1e-8, 8 sinkers at 1e6; benchmark
 Stokes round 2"): 3D 16³ / 32³ / 64³ 28 / 23 / 25 iterations (18 / 17 / 19 to 1e-6) against the default's
 30 / 24 / 28 (20 / 18 / 21), +2 from 32³ to 64³; with ``augmentation=3`` 23 / 17 / 22 (14 / 13 / 17).
 
+Many bodies (``coarse="auto"``, the default since session 12; ``coarse_corrections``; :mod:`.level_corrections`): a
+Galerkin coarse level has near-null modes of its own that its cycle does not reach, the coarse analogue of the
+finest level's: its outline of each stiff body moving rigidly (an RT0 coarse cell that a body partly covers is stiff
+throughout), and pairs of rows coupled at strength 0.9999. With an exact next level the two-grid cycle of levels 1
+and 2 needed 28-31 CG iterations at 32³ (8 sinkers, 1e6) against 7 on the finest level, with 99 % of the slow
+error's energy on 1 % of the rows; each extra level of the hierarchy added ~5 iterations to the velocity solve.
+``coarse_corrections=True`` wraps every level between the finest and the coarsest in the finest level's two
+corrections, built from that level's matrix at each refresh: the deflation by the fine bodies carried down through
+the pattern of Pᵀ (their translations on the rows stiff there: rotations strain an RT0 coarse body and were measured
+useless) and the exact 2×2 blocks of its strong pairs. CG on the velocity block alone (to 1e-6, the library's
+velocity solve as preconditioner): 12 / 16 / 21 at 16³ / 32³ / 64³ against 16 / 22 / 32 with the RT0 levels alone
+(the assembled-matrix study ``benchmarks/coarse_spaces.py``). ``coarse="auto"`` takes these levels where a refresh
+finds two or more deflated stiff bodies on nested levels and keeps the rediscretised ones otherwise (one body or
+none: launch for launch the previous default), since for a single body they lose on time (staircase sphere 48³: 25
+iterations, 18.0 s, against 24, 13.2 s). Measured (CPU, float64, rtol 1e-8, 8 sinkers at 1e6; benchmarks/results/
+README.md, "Session 12, Stokes"): 3D 32³ / 64³ / 128³ 22 / 23 / 26 iterations (17 / 18 / 20 to 1e-6), 807 s at
+128³, against the rediscretised levels' 24 / 28 / 37 (18 / 21 / 28) and RT0 alone 23 / 25 / 32; 2D 256², 8 sinkers
+at 1e6 / 16 at 1e4 / 32 at 1e8: 28 / 33 / 47 against 40 / 48 / 69, 15-37 % less time.
+
 Schur options (``schur``, session 7): ``"lumped"`` (default) is the diagonal above; ``"wbfbt"`` and
 ``"lsc"`` are the BFBT approximation (Elman et al. 2006; Rudi, Stadler & Ghattas 2017)
 
@@ -195,7 +214,7 @@ _MEANS = ("arithmetic", "geometric", "harmonic", "maximum")  # the coarsen_kerne
 # Schur-complement approximations: the lumped SIMPLE diagonal (default), BFBT with w = √η_eff
 # (w-BFBT, Rudi et al. 2017) or w = diag A (scaled BFBT / LSC), at the velocity nodes
 SCHUR = ("lumped", "wbfbt", "lsc")
-# coarse velocity operators: rediscretised with coarsened viscosities (default), or Galerkin R A P (.galerkin)
+# coarse velocity operators: rediscretised with coarsened viscosities, or Galerkin R A P (.galerkin)
 COARSE = ("auto", "rediscretised", "galerkin", "galerkin_rt0")  # galerkin_rt0: with the Raviart-Thomas transfers (session 10)
 # auto (the default, session 12): rediscretised, or galerkin_rt0 with coarse_corrections where a refresh finds two or
 # more deflated stiff bodies on nested levels (module doc, "Many bodies")
@@ -594,8 +613,10 @@ class MultigridPreconditioner:
     """V-cycle on the velocity block plus the Schur-complement pressure scaling (module doc).
 
     ``reuse_tolerance``: the relative viscosity change up to which ``refresh(reuse=True)`` keeps the
-    coarsest inverse and the deflation (:meth:`refresh`). ``coarse``: the coarse velocity operators,
-    ``"rediscretised"`` (default: each level's stencil with the coarsened viscosities) or
+    coarsest inverse and the deflation (:meth:`refresh`). ``coarse``: the coarse velocity operators, ``"auto"``
+    (default: ``"galerkin_rt0"`` with ``coarse_corrections`` where a refresh finds two or more deflated stiff bodies
+    on nested levels, else ``"rediscretised"``; module doc, "Many bodies"), ``"rediscretised"`` (each level's stencil
+    with the coarsened viscosities) or
     ``"galerkin"`` (R A P of the level above, :mod:`.galerkin`; module doc) or ``"galerkin_rt0"`` (the same with
     the divergence-preserving Raviart-Thomas prolongation and its restriction, in the products and the cycle's
     transfers; nested levels only: even cell counts down to the coarsest level). ``augmentation``: γ ≥ 0 of the
@@ -606,7 +627,9 @@ class MultigridPreconditioner:
     ``inner_iterations`` steps (default 50 with τ), each one velocity solve (the deflated, edge-corrected V-cycle,
     replayed from its own tape / CUDA graph); a host read of ‖r‖² per step, so the application itself is not
     captured. ``velocity_solves`` counts the velocity solves applied (either mode), the honest cost measure when
-    the count per application varies."""
+    the count per application varies. ``coarse_corrections`` (Galerkin levels; default None: on where
+    ``coarse="auto"`` picks them, off for an explicit ``coarse=``): each coarse level's own body deflation and strong
+    pairs around its cycle (:mod:`.level_corrections`)."""
 
     schur = "lumped"  # class defaults, for subclasses that build their levels without this __init__
     schur_cycles = 4  # (the distributed preconditioner of warpmic.parallel)
@@ -626,6 +649,8 @@ class MultigridPreconditioner:
     coarse_corrections = False  # the coarse Galerkin levels' own bodies and pairs (.level_corrections)
     level_setups = 0  # set-ups of those corrections (graphs holding them are captured again)
     _corrected_eta = None  # the finest level's η when they were set up (``reuse``)
+    _auto_galerkin = False  # coarse="auto" may switch the Galerkin RT0 levels in (nested levels)
+    _galerkin_built = None  # those levels once built (kept while switched out)
 
     def __init__(self, system: StokesSystem, *, smoothing_steps: int = 4, coarsest_size: int = 1500,
                  max_levels: int = 20, eigen_iterations: int = 20, viscosity_mean: str = "arithmetic",
