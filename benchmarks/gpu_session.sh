@@ -36,6 +36,16 @@ if [ -n "${WARP_CACHE_PATH:-}" ] && [ -f .gpu/cache.tar.xz ] && [ ! -d "$WARP_CA
 fi
 compiled_here() { find "${WARP_CACHE_PATH:-/nonexistent}" -name "*.cu" 2>/dev/null | wc -l; }
 LIMIT=${2:-540}
+# issue 11's GPU pair (sessions 11-12): 2a by markers at 128² with the thermal-convection scene's cycle for $2 s of
+# stepping (tag $1), then the thermal stage cost against the Stokes solve
+heat_2a_128() {
+  timeout $(( 2 * $(left) / 3 )) python3 benchmarks/thermal_2a_mic.py --device cuda --stokes scene --cells 128 --steps 100000 \
+    --log-every 100 --max-seconds "$2" --tag "$1" \
+    --start-file benchmarks/results/thermal_2a_eulerian_cpu_float64_2026-12-16_s8_order4_128_128_T.npz \
+    --variant s11_scene='scatter:debiased;debias_weight:1;viscosity_laws_at:nodes;diffusion_order:4;wall_relaxation:true;buoyancy:nodes' 2>&1 | tee -a "$LOG" | tail -8
+  timeout $(( $(left) - 15 )) python benchmarks/thermal.py --device cuda --no-blankenbach --stage-cost 2>&1 | tee -a "$LOG" | tail -6
+}
+
 LOG="$OUT/session_${1:-none}.log"
 start=$(date +%s)
 left() { echo $((LIMIT - ($(date +%s) - start))); }
@@ -147,21 +157,13 @@ case "${1:-}" in
       --cases 3:32:8:1e6,3:64:8:1e6,3:128:8:1e6 --restart 48 --suffix _s12_gpu 2>&1 | tee -a "$LOG" | tail -10
     timeout $(( 2 * $(left) / 5 )) python benchmarks/multisinker.py --device cuda --methods multigrid \
       --cases 3:256:8:1e6 --restart 32 --suffix _s12_gpu256 2>&1 | tee -a "$LOG" | tail -4
-    timeout $(( 2 * $(left) / 3 )) python3 benchmarks/thermal_2a_mic.py --device cuda --stokes scene --cells 128 --steps 100000 \
-      --log-every 100 --max-seconds 80 --tag _s12_gpu_128 \
-      --start-file benchmarks/results/thermal_2a_eulerian_cpu_float64_2026-12-16_s8_order4_128_128_T.npz \
-      --variant s11_scene='scatter:debiased;debias_weight:1;viscosity_laws_at:nodes;diffusion_order:4;wall_relaxation:true;buoyancy:nodes' 2>&1 | tee -a "$LOG" | tail -8
-    timeout $(( $(left) - 15 )) python benchmarks/thermal.py --device cuda --no-blankenbach --stage-cost 2>&1 | tee -a "$LOG" | tail -6
+    heat_2a_128 _s12_gpu_128 80
     tar -C benchmarks/results -cf "$OUT/results_w12.tar" $(cd benchmarks/results && ls | grep -E "(thermal|multisinker)_.*(NVIDIA|cuda)")
     ;;
   w11)  # session 11: 3D 8 sinkers default / RT0 / RT0 + inner tolerance (16; also runs the refactored graph path), 2a MIC 128² with the scene's cycle (11), stage cost (11)
     timeout $(( 2 * $(left) / 5 )) python benchmarks/multisinker.py --device cuda --methods multigrid,multigrid_rt0,multigrid_rt0_tol2 \
       --cases 3:32:8:1e6,3:64:8:1e6,3:128:8:1e6 --restart 48 --suffix _s11_gpu 2>&1 | tee -a "$LOG" | tail -8
-    timeout $(( 2 * $(left) / 3 )) python3 benchmarks/thermal_2a_mic.py --device cuda --stokes scene --cells 128 --steps 100000 \
-      --log-every 100 --max-seconds 100 --tag _s11_gpu_128 \
-      --start-file benchmarks/results/thermal_2a_eulerian_cpu_float64_2026-12-16_s8_order4_128_128_T.npz \
-      --variant s11_scene='scatter:debiased;debias_weight:1;viscosity_laws_at:nodes;diffusion_order:4;wall_relaxation:true;buoyancy:nodes' 2>&1 | tee -a "$LOG" | tail -8
-    timeout $(( $(left) - 15 )) python benchmarks/thermal.py --device cuda --no-blankenbach --stage-cost 2>&1 | tee -a "$LOG" | tail -6
+    heat_2a_128 _s11_gpu_128 100
     tar -C benchmarks/results -cf "$OUT/results_w11.tar" $(cd benchmarks/results && ls | grep -E "(thermal|multisinker)_.*(NVIDIA|cuda)")
     ;;
   w10)  # session 10: sphere ± Galerkin (multilinear / RT0) and 3D 8 sinkers ± RT0 (+ AL) (16), 2a MIC 128² with the law at the nodes and the stage cost (11), FSSA cost (13)
