@@ -152,3 +152,15 @@ def test_auto_levels_follow_the_body_count(device):
     system.update(sphere)
     many.refresh()
     assert many._galerkin is None and many.levels[1].matrix is None and not many.levels[1].rt0
+
+
+def test_default_many_body_solve_checks_the_gap():
+    """With two or more bodies the default (``coarse="auto"``) also runs FGMRES's gap checks (``gap_checks=None``):
+    16³, 8 sinkers, Δη = 1e6, rtol 1e-8: 25 iterations against 27 with ``gap_checks=False`` (measured), the residual
+    recomputed with the assembled K. Catches a default that leaves them off, or one whose restarts stop early."""
+    from test_stokes_multisinker import _independent_residual, _sinkers_16_against_default
+
+    off, sol, spec, grid = _sinkers_16_against_default()
+    _, without, _, _ = _sinkers_16_against_default(gap_checks=False)
+    assert _independent_residual(sol, spec, grid) <= max(1e-8, sol.floor) * 1.01
+    assert sol.iterations <= 26 and without.iterations >= 27, (sol.iterations, without.iterations)

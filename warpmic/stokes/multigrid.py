@@ -132,8 +132,9 @@ finds two or more deflated stiff bodies on nested levels and keeps the rediscret
 none: launch for launch the previous default), since for a single body they lose on time (staircase sphere 48³: 25
 iterations, 18.0 s, against 24, 13.2 s). Measured (CPU, float64, rtol 1e-8, 8 sinkers at 1e6; benchmarks/results/
 README.md, "Session 12, Stokes"): 3D 32³ / 64³ / 128³ 22 / 23 / 26 iterations (17 / 18 / 20 to 1e-6), 807 s at
-128³, against the rediscretised levels' 24 / 28 / 37 (18 / 21 / 28) and RT0 alone 23 / 25 / 32; 2D 256², 8 sinkers
-at 1e6 / 16 at 1e4 / 32 at 1e8: 28 / 33 / 47 against 40 / 48 / 69, 15-37 % less time.
+128³, against the rediscretised levels' 24 / 28 / 37 (18 / 21 / 28) and RT0 alone 23 / 25 / 32; with the gap checks
+that :func:`solve_multigrid` then turns on by default, 22 / 23 / 25 (+1 / +2 per doubling); 2D 256², 8 sinkers at
+1e6 / 16 at 1e4 / 32 at 1e8: 28 / 33 / 47 against 40 / 48 / 69, 15-37 % less time.
 
 Schur options (``schur``, session 7): ``"lumped"`` (default) is the diagonal above; ``"wbfbt"`` and
 ``"lsc"`` are the BFBT approximation (Elman et al. 2006; Rudi, Stadler & Ghattas 2017)
@@ -1671,7 +1672,7 @@ def preconditioner_options(options: dict) -> dict:
 
 def solve_multigrid(system: StokesSystem, x: wp.array, *, r0: float, rtol: float, max_iterations: int | None = None,
                     restart: int | None = None, preconditioner: MultigridPreconditioner | None = None,
-                    gram_schmidt: str = "classical", check_every: int = 1, gap_checks: bool = False,
+                    gram_schmidt: str = "classical", check_every: int = 1, gap_checks: bool | None = None,
                     **options) -> tuple[int, list[float], str | None]:
     """FGMRES + V-cycle (module doc) from x: x ← x + δ, K δ = F(x). ``options``: those of
     :class:`MultigridPreconditioner` (ignored when a built ``preconditioner`` is passed).
@@ -1683,7 +1684,10 @@ def solve_multigrid(system: StokesSystem, x: wp.array, *, r0: float, rtol: float
     convergence once per block of that many iterations (:func:`.krylov.fgmres_blocked`: the same
     iterates bit for bit on the CPU); with ``use_cuda_graph="solve"`` each block is one CUDA graph
     (default 10 iterations a block). ``gap_checks`` (classical, ``check_every=1``, flexible outer iterations):
-    restart a cycle whose true residual has parted from its estimate (:func:`fgmres`; refused elsewhere by name)."""
+    restart a cycle whose true residual has parted from its estimate (:func:`fgmres`; refused elsewhere by name); the
+    default None turns them on where ``coarse="auto"`` runs its Galerkin levels (two or more stiff bodies) and the
+    FGMRES is the host-checked classical one (8 sinkers 128³: 26 → 25 iterations at the rounding floor, the tail
+    that rounding slows), off elsewhere."""
     from . import krylov
 
     if gram_schmidt not in krylov.GRAM_SCHMIDT:
@@ -1718,8 +1722,11 @@ def solve_multigrid(system: StokesSystem, x: wp.array, *, r0: float, rtol: float
 
     outer = fgmres if gram_schmidt == "classical" else krylov.fgmres
     blocked = krylov.blocked_options(system, preconditioner, gram_schmidt, check_every, options.get("use_cuda_graph", True))
-    if gap_checks not in (True, False):
-        raise ValueError(f"gap_checks must be True or False, got {gap_checks!r}")
+    if gap_checks not in (True, False, None):
+        raise ValueError(f"gap_checks must be True, False or None, got {gap_checks!r}")
+    if gap_checks is None:  # the many-body default's (coarse="auto" with its Galerkin levels), where it can run
+        gap_checks = (preconditioner.coarse == "auto" and preconditioner._galerkin is not None and not blocked
+                      and gram_schmidt == "classical")
     if gap_checks and (blocked or gram_schmidt != "classical"):
         raise ValueError("gap_checks needs gram_schmidt='classical' and check_every=1 (the host-checked FGMRES)")
     if gap_checks:
