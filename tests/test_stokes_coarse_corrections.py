@@ -120,9 +120,8 @@ def test_outer_solve_meets_rtol_with_the_assembled_operator():
 
 def test_bad_options_are_refused(device):
     system = _sinkers(8, device)
-    for coarse in ("rediscretised", "auto"):
-        with pytest.raises(ValueError, match="does not choose"):
-            MultigridPreconditioner(system, coarse=coarse, coarse_corrections=True)
+    with pytest.raises(ValueError, match="has none"):
+        MultigridPreconditioner(system, coarse="rediscretised", coarse_corrections=True)
     with pytest.raises(ValueError, match="mixed"):
         MultigridPreconditioner(system, coarse="galerkin_rt0", coarse_corrections=True, precision="mixed")
     with pytest.raises(ValueError, match="True, False or None"):
@@ -136,6 +135,8 @@ def test_auto_levels_follow_the_body_count(device):
     one with eight switches back. Catches a default that ignores the rule either way."""
     many = MultigridPreconditioner(_sinkers(16, device))
     assert many._galerkin is not None and many.levels[1].deflation is not None and many.levels[1].rt0
+    bare = MultigridPreconditioner(_sinkers(16, device), coarse_corrections=False)  # the RT0 levels alone
+    assert bare._galerkin is not None and bare.levels[1].deflation is None and bare.levels[1].pairs is None
     assert MultigridPreconditioner(_sinkers(18, device))._galerkin is None
     grid = wm.Grid((16,) * 3, (1.0,) * 3, device=device, dtype=np.float64)
     sphere = lambda x, y, z: np.where((x - 0.5) ** 2 + (y - 0.5) ** 2 + (z - 0.5) ** 2 < 0.04, 1e6, 1.0)  # noqa: E731

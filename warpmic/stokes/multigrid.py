@@ -652,6 +652,7 @@ class MultigridPreconditioner:
     _corrected_eta = None  # the finest level's η when they were set up (``reuse``)
     _auto_galerkin = False  # coarse="auto" may switch the Galerkin RT0 levels in (nested levels)
     _galerkin_built = None  # those levels once built (kept while switched out)
+    _fine_basis = None  # the rigid_body_basis of the finest level's deflation (the coarse levels' bodies start from it)
 
     def __init__(self, system: StokesSystem, *, smoothing_steps: int = 4, coarsest_size: int = 1500,
                  max_levels: int = 20, eigen_iterations: int = 20, viscosity_mean: str = "arithmetic",
@@ -678,14 +679,14 @@ class MultigridPreconditioner:
         self.coarse = coarse
         if coarse_corrections not in (True, False, None):
             raise ValueError(f"coarse_corrections must be True, False or None, got {coarse_corrections!r}")
-        if coarse_corrections and coarse in ("rediscretised", "auto"):
-            raise ValueError(f"coarse_corrections=True corrects the coarse levels' Galerkin matrices, which "
-                             f"coarse={coarse!r} does not choose; use coarse='galerkin_rt0' (or 'galerkin')")
+        if coarse_corrections and coarse == "rediscretised":
+            raise ValueError("coarse_corrections=True corrects the coarse levels' Galerkin matrices, which "
+                             "coarse='rediscretised' has none of; use coarse='auto' or 'galerkin_rt0' (or 'galerkin')")
         if coarse_corrections and precision == "mixed":
             raise ValueError("coarse_corrections=True is not built for precision='mixed' (its float32 cycle has its "
                              "own levels); use precision='working'")
         # None: on where coarse="auto" picks the Galerkin levels, off for an explicit coarse=
-        self.coarse_corrections = bool(coarse_corrections) or coarse == "auto"
+        self.coarse_corrections = coarse == "auto" if coarse_corrections is None else bool(coarse_corrections)
         if schur_fssa not in (True, False, "reuse"):
             raise ValueError(f"schur_fssa must be True, False or 'reuse', got {schur_fssa!r}")
         # with FSSA on: the lumped Ŝ⁻¹ plus its translation mode (.fssa_schur); "reuse": kept across every refresh
@@ -919,6 +920,7 @@ class MultigridPreconditioner:
                 self._deflation = None
                 if basis is None:
                     basis = rigid_body_basis(system, interior_only=self.deflate == "auto")
+                self._fine_basis = basis  # the coarse levels' bodies start from it (_setup_level_corrections)
                 if basis is not None:
                     self._setup_deflation(*basis)
                 self._deflated_eta = {at: v.copy() for at, v in eta.items()}
@@ -1082,14 +1084,14 @@ class MultigridPreconditioner:
 
     def _setup_level_corrections(self) -> None:
         """Every coarse level's own body deflation and strong pairs (:mod:`.level_corrections`), from host copies
-        of the Galerkin matrices: the fine bodies (:func:`rigid_body_basis`, as ``deflate`` chooses them) carried
+        of the Galerkin matrices: the fine bodies (the finest level's deflation's :func:`rigid_body_basis`) carried
         down level by level through the pattern of Pᵀ; E = Zᵀ A_l Z and the 2×2 inverses on the host."""
         from . import level_corrections as LC
         from .galerkin import rt0_transfer_matrix, transfer_matrix
 
         grid = self.system.grid
         sc, dev = grid.scalar, grid.device
-        basis = rigid_body_basis(self.system, interior_only=self.deflate == "auto") if self.deflate else None
+        basis = self._fine_basis if self.deflate else None  # the finest level's deflation's, of this refresh or kept
         supports = None if basis is None else [basis[0][basis[1] == b] for b in range(int(basis[1].max()) + 1)]
         self.level_setups += 1
         last = len(self.levels) - 1
