@@ -30,6 +30,10 @@ outside the clock):
   RT0 levels, gap checks and the inner CG to ``inner_tolerance`` 1e-1 / 1e-2 / 1e-3 (D⁻¹-weighted residual, capped at
   50 steps) instead of 4 fixed steps. Every row records ``velocity_solves`` (the preconditioner's count of deflated
   V-cycles with their corrections: the inner work that a count of outer iterations hides);
+- ``multigrid_rt0_cc`` / ``multigrid_galerkin_cc``: RT0 / multilinear Galerkin levels with each coarse level's own body
+  deflation and strong pairs (``coarse_corrections=True``, :mod:`warpmic.stokes.level_corrections`; session 12);
+  ``multigrid`` is since then ``coarse="auto"`` (these RT0 levels, and gap checks, with two or more bodies) and
+  ``multigrid_rediscretised`` the rediscretised levels everywhere (the default until session 12);
 - ``direct``: scipy's sparse LU, where it fits (2D up to 256², 3D up to 24³), the reference for
   the velocity error ``err_v`` = max |v − v_direct| / max |v_direct| of each iterative row.
 
