@@ -88,8 +88,8 @@ def test_level_bodies_are_near_null_translations_of_the_coarse_stiff_rows(device
 def test_coarse_corrections_shorten_the_velocity_solve(device):
     """CG on the velocity block A u = f (the sinkers' buoyancy) preconditioned by the library's velocity solve, 16³,
     8 sinkers, Δη = 1e6: 16 iterations to 1e-6 with the RT0 levels alone, 12 with the coarse levels' own bodies and
-    pairs (measured). Catches corrections that are built but not applied in the cycle (16), applied to the wrong
-    level's vectors, or an E that is not the level's own (both diverge or stall)."""
+    pairs (measured). Catches corrections that are built but not applied in the cycle (16 again) or that do not
+    remove the coarse levels' own modes (the counts between, 13-15)."""
     from velocity_block import pcg
 
     system = _sinkers(16, device)
