@@ -135,7 +135,7 @@ STOKES_SCRIPT = textwrap.dedent(
                         coarse="galerkin_rt0", augmentation=2.0, bc={"left": "no_slip"})
         if len(cells) == 3:  # the coarse levels' own bodies and pairs (session 12): device indices into coarse vectors
             from warpmic.stokes.multigrid import MultigridPreconditioner
-            cube = wm.Grid(cells=(16, 16, 16), extent=(1.0,) * 3, device="cpu")
+            cube = wm.Grid(cells=(8, 8, 8), extent=(1.0,) * 3, device="cpu")
             two3 = lambda *x: 1.0 + 1e5 * (((x[0] - 0.3) ** 2 + (x[1] - 0.5) ** 2 + (x[2] - 0.5) ** 2 < 0.02) |
                                            ((x[0] - 0.7) ** 2 + (x[1] - 0.5) ** 2 + (x[2] - 0.4) ** 2 < 0.02))
             corrected = MultigridPreconditioner(StokesSystem(cube, two3, density=lambda *x: x[-1]), coarsest_size=20,
