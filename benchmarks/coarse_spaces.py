@@ -39,12 +39,14 @@ from pathlib import Path
 
 import numpy as np
 import scipy.sparse as sp
+import scipy.sparse.linalg as sla
 import warp as wp
 
 ROOT = Path(__file__).resolve().parents[1]
 sys.path.insert(0, str(ROOT))
 sys.path.insert(0, str(ROOT / "benchmarks"))
 
+from warpmic.stokes import level_corrections as LC  # noqa: E402
 from warpmic.stokes.galerkin import rt0_transfer_matrix  # noqa: E402
 from warpmic.stokes.multigrid import MultigridPreconditioner  # noqa: E402
 from _common import device_tag, metadata, write_table  # noqa: E402
@@ -67,9 +69,9 @@ def library_block(n: int, device, **scene):
 
 
 def rigid_modes(system) -> np.ndarray:
-    """The six rigid-body motions sampled at the staggered velocity nodes (columns), zero on Dirichlet rows."""
+    """The six rigid-body motions of the whole box sampled at the staggered velocity nodes (columns, about the box
+    centre): pyamg's near-null space for the aggregation variants."""
     grid = system.grid
-    blocks = []
     coords = []
     for d, at in enumerate(("vx", "vy", "vz")):
         axes = [grid.origin[k] + (np.arange(system.shapes[d][k]) + grid.offset(at)[k]) * grid.spacing[k] for k in range(3)]
@@ -141,8 +143,6 @@ class VCycle:
         if self.A[-1].shape[0] <= 6000:
             self.coarsest = np.linalg.pinv(self.A[-1].toarray()).__matmul__
         else:
-            import scipy.sparse.linalg as sla
-
             Ac = self.A[-1].tocsr()
             Ac = Ac + sp.diags((Ac.diagonal() == 0.0).astype(float))
             self.coarsest = sla.splu(Ac.tocsc()).solve
@@ -200,10 +200,7 @@ class Deflated:
     def __init__(self, A, M, system) -> None:
         from warpmic.stokes.multigrid import rigid_body_basis
 
-        index, body, values = rigid_body_basis(system, interior_only=True)
-        k = values.shape[1]
-        cols = body[:, None] * k + np.arange(k)[None, :]
-        Z = sp.csr_matrix((values.ravel(), (np.repeat(index, k), cols.ravel())), shape=(A.shape[0], int(body.max() + 1) * k))
+        Z = LC.mode_matrix(A.shape[0], *rigid_body_basis(system, interior_only=True))
         self.A, self.M, self.Z = A, M, Z
         self.E = np.linalg.pinv((Z.T @ A @ Z).toarray())
         self.complexity = M.complexity
@@ -248,8 +245,6 @@ class InterfaceBand(Deflated):
 
     def __init__(self, A, M, system, *, contrast: float = 100.0, grow: int = 0,
                  bodies: bool = False) -> None:
-        import scipy.sparse.linalg as sla
-
         self.A, self.M, self.complexity = A, M, M.complexity
         C = A.tocoo()
         off = (C.row != C.col) & (C.data != 0.0)
@@ -322,8 +317,6 @@ def level_corrections(cycle: VCycle, mg, *, bodies: bool = True, pairs: bool = T
     motions (:func:`rigid_body_basis` on the level's coarsened viscosity) as a deflation, and the pairs of rows
     coupled with strength |a_ij| / √(a_ii a_jj) ≥ ``strength`` solved exactly as 2×2 blocks (the fine level's
     stiff-edge pairs, found from the matrix)."""
-    from warpmic.stokes.multigrid import rigid_body_basis
-
     out = {}
     carried = None
     if carry:  # the fine level's bodies (rigid_body_basis), each carried down as the rows its support reaches
@@ -337,32 +330,24 @@ def level_corrections(cycle: VCycle, mg, *, bodies: bool = True, pairs: bool = T
             PT = cycle.P[l - 1].T.tocsr()
             carried = [np.unique(PT[:, m].nonzero()[0]) for m in carried]
         Qs = []
+        Z = None
         if bodies and carried is not None:  # the library's rule (warpmic.stokes.level_corrections): translations
-            from warpmic.stokes import level_corrections as LC
-
             modes = LC.level_bodies(A, mg.levels[l].system, carried)
             Z = None if modes is None else LC.mode_matrix(A.shape[0], *modes)
         elif bodies:
             Z = matrix_bodies(A, mg.levels[l].system)
-            if Z is not None:
-                E = np.linalg.pinv((Z.T @ A @ Z).toarray())
-                Qs.append(lambda r, Z=Z, E=E: Z @ (E @ (Z.T @ r)))
-                print(f"level {l}: {Z.shape[1]} modes")
-        if pairs:
-            d = A.diagonal()
-            C = A.tocoo()
-            off = (C.row < C.col) & (d[C.row] > 0) & (d[C.col] > 0)
-            ratio = np.abs(C.data[off]) / np.sqrt(d[C.row[off]] * d[C.col[off]])
-            i, j = C.row[off][ratio >= strength], C.col[off][ratio >= strength]
-            if i.size:
-                rows, cols_, vals = [], [], []
-                for a, b in zip(i, j):
-                    s = np.array([a, b])
-                    inv = np.linalg.pinv(A[s][:, s].toarray())
-                    rows.append(np.repeat(s, 2)); cols_.append(np.tile(s, 2)); vals.append(inv.ravel())
-                Binv = sp.csr_matrix((np.concatenate(vals), (np.concatenate(rows), np.concatenate(cols_))), shape=A.shape)
-                Qs.append(lambda r, Binv=Binv: Binv @ r)
-                print(f"level {l}: {i.size} strong pairs")
+        if Z is not None:
+            E = np.linalg.pinv((Z.T @ A @ Z).toarray())
+            Qs.append(lambda r, Z=Z, E=E: Z @ (E @ (Z.T @ r)))
+            print(f"level {l}: {Z.shape[1]} modes")
+        found = LC.strong_pairs(A, strength=strength) if pairs else None
+        if found is not None:  # the library's disjoint pairs and their 2×2 inverses
+            inv = LC.pair_inverses(A, found)
+            rows = np.repeat(found, 2, axis=1).ravel()
+            cols = np.tile(found, (1, 2)).ravel()
+            Binv = sp.csr_matrix((inv.ravel(), (rows, cols)), shape=A.shape)
+            Qs.append(lambda r, Binv=Binv: Binv @ r)
+            print(f"level {l}: {found.shape[0]} strong pairs")
         if Qs:
             out[l] = Qs
     return out
@@ -426,11 +411,7 @@ def prolongations(variant: str, A, Ps, system) -> list:
         from pyamg.aggregation.smooth import energy_prolongation_smoother
         from warpmic.stokes.multigrid import rigid_body_basis
 
-        index, body, values = rigid_body_basis(system, interior_only=True)
-        k = values.shape[1]
-        cols = body[:, None] * k + np.arange(k)[None, :]
-        Z = sp.csr_matrix((values.ravel(), (np.repeat(index, k), cols.ravel())), shape=(A.shape[0], int(body.max() + 1) * k))
-        d = A.diagonal()
+        Z = LC.mode_matrix(A.shape[0], *rigid_body_basis(system, interior_only=True))
         T0 = np.zeros((A.shape[0], 3))  # translations (zero on the Dirichlet rows: P's zero rows)
         for c, (o0, o1) in enumerate(zip(system.offsets[:3], system.offsets[1:4])):
             T0[o0:o1, c] = 1.0
@@ -438,10 +419,8 @@ def prolongations(variant: str, A, Ps, system) -> list:
         iters = int(variant[10:] or 4)
         out, Al = [], A
         for P in Ps:
-            Bc = sp.linalg.lsqr if False else None
             PtP = (P.T @ P).tocsr()
             PtP = (PtP + sp.diags((PtP.diagonal() == 0.0).astype(float))).tocsc()
-            import scipy.sparse.linalg as sla
             Bc = sla.splu(PtP).solve(np.asarray(P.T @ Bf))
             Pe = energy_prolongation_smoother(Al, P.tocsr(), Al, Bc, Bf, (False, {}), krylov="cg", maxiter=iters,
                                               degree=1, weighting="local")
