@@ -1225,20 +1225,26 @@ class MultigridPreconditioner:
         tape.launch(add, dim=entries, inputs=[df["index"], df["body"], df["values"], df["y"], x], device=dev)
 
     def _velocity_solve(self) -> None:
-        """levels[0].x ≈ A⁻¹ levels[0].b: :meth:`_deflated_solve`, between two stiff-edge block
-        corrections with ``edge_blocks`` (x₁ = B b, x₂ = x₁ + M(b − A x₁), x = x₂ + B(b − A x₂))."""
-        if self._edge is None:
-            self._deflated_solve()
-        else:
-            self._corrected(self._edge, self._edge_solve, self._deflated_solve)
+        """levels[0].x ≈ A⁻¹ levels[0].b: one V-cycle between the deflation corrections when the problem has stiff
+        bodies (Q = Z E⁻¹ Zᵀ), and those between the stiff-edge block corrections with ``edge_blocks``
+        (:meth:`_wrapped`)."""
+        self._wrapped(self.levels[0], self._deflation, self._edge, self._cycle)
 
-    def _deflated_solve(self) -> None:
-        """levels[0].x ≈ A⁻¹ levels[0].b: one V-cycle, between two deflation corrections when the
-        problem has stiff bodies (x₁ = Q b, x₂ = x₁ + V(b − A x₁), x = x₂ + Q (b − A x₂), Q = Z E⁻¹ Zᵀ)."""
-        if self._deflation is None:
-            self._cycle()
+    def _wrapped(self, level: _Level, deflation: dict | None, blocks: dict | None, inner) -> None:
+        """level.x ≈ A⁻¹ level.b by ``inner`` between two deflation corrections by ``deflation``'s modes, and that
+        between two block corrections by ``blocks``' inverses (each in :meth:`_corrected`'s pattern x₁ = Q b,
+        x₂ = x₁ + M(b − A x₁), x = x₂ + Q(b − A x₂); either None: left out). The finest level's velocity solve and
+        a coarse level's own corrections (``coarse_corrections``) alike (device only: capturable)."""
+        def deflated() -> None:
+            if deflation is None:
+                inner()
+            else:
+                self._corrected(deflation, lambda r, x: self._deflate(r, x, deflation), inner, level)
+
+        if blocks is None:
+            deflated()
         else:
-            self._corrected(self._deflation, self._deflate, self._cycle)
+            self._corrected(blocks, lambda r, x: self._edge_solve(r, x, blocks), deflated, level)
 
     def _corrected(self, work: dict, correction, inner, level: _Level | None = None) -> None:
         """level.x ≈ A⁻¹ level.b (default levels[0]) by ``inner`` (a solve of that level) between two applications of
@@ -1294,17 +1300,7 @@ class MultigridPreconditioner:
         between them as the finest level's velocity solve does: the pairs outside, the deflation inside."""
         level = self.levels[index]
         if index > 0 and zero_start and (level.deflation is not None or level.pairs is not None):
-            def deflated() -> None:
-                if level.deflation is None:
-                    self._plain_vcycle(index)
-                else:
-                    self._corrected(level.deflation, lambda r, x: self._deflate(r, x, level.deflation),
-                                    lambda: self._plain_vcycle(index), level)
-
-            if level.pairs is None:
-                deflated()
-            else:
-                self._corrected(level.pairs, lambda r, x: self._edge_solve(r, x, level.pairs), deflated, level)
+            self._wrapped(level, level.deflation, level.pairs, lambda: self._plain_vcycle(index))
             return
         self._plain_vcycle(index, zero_start)
 
