@@ -652,6 +652,7 @@ class MultigridPreconditioner:
     _corrected_eta = None  # the finest level's η when they were set up (``reuse``)
     _auto_galerkin = False  # coarse="auto" may switch the Galerkin RT0 levels in (nested levels)
     _galerkin_built = None  # those levels once built (kept while switched out)
+    _level_transfers = None  # the hierarchy's P as scipy matrices (_setup_level_corrections; built once)
     _fine_basis = None  # the rigid_body_basis of the finest level's deflation (the coarse levels' bodies start from it)
 
     def __init__(self, system: StokesSystem, *, smoothing_steps: int = 4, coarsest_size: int = 1500,
@@ -793,15 +794,14 @@ class MultigridPreconditioner:
     def _use_galerkin(self, on: bool) -> None:
         """Put the Galerkin coarse levels in (built once, their patterns; :meth:`refresh` computes the values) or take
         them out again (the rediscretised stencils; ``coarse="auto"``)."""
+        rt0 = self.coarse in ("galerkin_rt0", "auto")  # "auto" switches the RT0 levels in
         if on and self._galerkin_built is None:
             from .galerkin import GalerkinHierarchy
 
-            rt0 = self.coarse in ("galerkin_rt0", "auto")
             self._galerkin_built = GalerkinHierarchy(self.levels, prolongation="rt0" if rt0 else "multilinear")
         self._galerkin = self._galerkin_built if on else None
-        rt0 = on and self.coarse in ("galerkin_rt0", "auto")
         for level, matrix in zip(self.levels[1:], self._galerkin_built.matrices[1:] if on else [None] * len(self.levels)):
-            level.rt0 = rt0  # the V-cycle's transfers are the products' P
+            level.rt0 = on and rt0  # the V-cycle's transfers are the products' P
             level.matrix = matrix
             level.fused = self.fused and not on  # (the fused sweeps are the stencil's)
             if not on:
@@ -1089,16 +1089,18 @@ class MultigridPreconditioner:
         from . import level_corrections as LC
         from .galerkin import rt0_transfer_matrix, transfer_matrix
 
+        if self._level_transfers is None:  # the hierarchy's P (fixed maps: built at the first set-up only)
+            self._level_transfers = [rt0_transfer_matrix(fine, level) if level.rt0 else transfer_matrix(fine, level)
+                                     for fine, level in zip(self.levels[:-1], self.levels[1:])]
         grid = self.system.grid
         sc, dev = grid.scalar, grid.device
         basis = self._fine_basis if self.deflate else None  # the finest level's deflation's, of this refresh or kept
         supports = None if basis is None else [basis[0][basis[1] == b] for b in range(int(basis[1].max()) + 1)]
         self.level_setups += 1
         last = len(self.levels) - 1
-        for l, (fine, level) in enumerate(zip(self.levels[:-1], self.levels[1:]), start=1):
+        for l, (level, P) in enumerate(zip(self.levels[1:], self._level_transfers), start=1):
             level.deflation = level.pairs = None
             if supports is not None:
-                P = rt0_transfer_matrix(fine, level) if level.rt0 else transfer_matrix(fine, level)
                 supports = LC.carried_supports(supports, P)
             if l == last and level.dense is not None:  # solved exactly
                 continue
